@@ -1,0 +1,94 @@
+"""Command line: ``mjx-walker walk`` and ``mjx-walker calibrate``.
+
+Bad arguments or configs exit with code 2 and a message naming the field and its allowed range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from .config import RESET_MODES, ConfigError
+
+
+def _precision(name: str) -> None:
+    import jax
+
+    if name == "auto":
+        name = "float32" if jax.default_backend() != "cpu" else "float64"
+    jax.config.update("jax_enable_x64", name == "float64")
+
+
+def _overrides(items: list[str]) -> dict:
+    from .config import parse_override
+
+    return dict(parse_override(t) for t in items)
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seconds {text!r}: must be a number of seconds in (0, 3600]")
+    if not (0 < v <= 3600):
+        raise argparse.ArgumentTypeError(f"--seconds {v}: allowed range is (0, 3600] s")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mjx-walker", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    w = sub.add_parser("walk", help="run one walker and write metrics, trajectory, steady state and figures")
+    w.add_argument("--config", default=None, help="walker TOML (default: configs/default.toml)")
+    w.add_argument("--reset", default="none", choices=RESET_MODES, help="phase-reset mode (eqs. 6-7)")
+    w.add_argument("--seconds", type=_positive_seconds, default=10.0,
+                   help="simulated seconds, counted after settling for a reset mode (0, 3600]")
+    w.add_argument("--fixed-trunk", action="store_true", help="HAT held in place, feet in the air")
+    w.add_argument("--out", default=None, help="output directory (default runs/walk-<reset>-<time>)")
+    w.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set controller.sigma=6 (repeatable)")
+    w.add_argument("--precision", default="auto", choices=("auto", "float32", "float64"),
+                   help="auto: float64 on CPU, float32 on GPU")
+    w.add_argument("--no-figures", action="store_true", help="skip fig3/fig4")
+    w.add_argument("--quiet", action="store_true", help="no progress lines")
+    c = sub.add_parser("calibrate", help="CMA-ES search of the parameters the paper does not fix")
+    c.add_argument("calib", help="calibration TOML (e.g. configs/calibrate.toml)")
+    c.add_argument("--out", required=True, help="output directory (state, history, best config)")
+    c.add_argument("--resume", action="store_true", help="continue from the state file in --out")
+    c.add_argument("--precision", default="auto", choices=("auto", "float32", "float64"))
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        _precision(args.precision)
+        if args.command == "walk":
+            from .config import load_config
+            from .walk import walk
+
+            cfg = load_config(args.config, _overrides(args.set))
+            out = args.out or os.path.join("runs", f"walk-{args.reset}-{time.strftime('%Y%m%d-%H%M%S')}")
+            m = walk(cfg, reset=args.reset, seconds=args.seconds, fixed_trunk=args.fixed_trunk, out_dir=out,
+                     progress=not args.quiet, figures=not args.no_figures)
+            print(json.dumps({k: m[k] for k in ("outcome", "seconds", "cycle_s", "duty_factor", "speed_m_s",
+                                                 "rms_deg") if k in m}))
+            print(f"wrote {Path(out).resolve()}")
+            return 0
+        if args.command == "calibrate":
+            from .calibrate import calibrate
+
+            calibrate(args.calib, args.out, resume=args.resume)
+            return 0
+    except ConfigError as exc:
+        print(f"mjx-walker: error: {exc}", file=sys.stderr)
+        return 2
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
