@@ -16,6 +16,8 @@ Works on the numpy record dict of :func:`mjx_walker.rollout.run`. Definitions:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import model, muscles, reference
@@ -72,6 +74,23 @@ def resample_cycles(rec: dict, values: np.ndarray, bounds: list[tuple[int, int]]
 def leg_angles(w: model.Walker, rec: dict) -> np.ndarray:
     """(samples, 2, 3) joint angles (rad) of the right and left leg."""
     return rec["qpos"][:, list(w.index.leg_qpos)].reshape(-1, 2, 3)
+
+
+def jsonable(x):
+    """Plain-JSON version of nested metrics: numpy to Python, NaN/inf to None."""
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
 
 
 def _rms(a, b) -> float:

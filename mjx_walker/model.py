@@ -206,14 +206,14 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
 
 
 def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: float = 0.0,
-                       dtype=None) -> WalkerParams:
-    """Numeric parameters of one case from a validated config."""
+                       dtype=None, xp=jnp) -> WalkerParams:
+    """Numeric parameters of one case from a validated config (``xp=np`` gives host arrays)."""
     dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
     mus = [cfg.muscle(n) for n in MUSCLES]
     ref = reference.reference_curves(cfg.reference)
     dt = cfg.sim.dt_s
-    f = lambda v: jnp.asarray(v, dtype)
-    i = lambda v: jnp.asarray(v, jnp.int32)
+    f = lambda v: xp.asarray(v, dtype)
+    i = lambda v: xp.asarray(v, np.int32)
     j, g, o, c, ini = cfg.joints, cfg.ground, cfg.outcome, cfg.cpg, cfg.init
     return WalkerParams(
         f_max=f([m.f_max_N for m in mus]), l_bar=f([m.l_bar_m for m in mus]),

@@ -74,7 +74,7 @@ def cycles(traj: dict, window: Sequence[float] | None = None) -> list[tuple[floa
 
 
 def normalise(traj: dict, key_fn: Callable[[dict], np.ndarray],
-              cyc: Sequence[tuple[float, float]]) -> np.ndarray:
+              cycles: Sequence[tuple[float, float]]) -> np.ndarray:
     """Resample ``key_fn(traj)`` (shape (N, ...), sampled at ``traj["t"]``) onto 101 points per cycle.
 
     Returns (n_cycles, 101, ...): point k of cycle (t_a, t_b) is at t_a + (t_b - t_a) * k / 100,
@@ -83,11 +83,11 @@ def normalise(traj: dict, key_fn: Callable[[dict], np.ndarray],
     t = np.asarray(traj["t"], dtype=float)
     y = np.asarray(key_fn(traj), dtype=float)
     flat = y.reshape(y.shape[0], -1)
-    out = np.empty((len(cyc), N_PCT, flat.shape[1]))
-    for i, (ta, tb) in enumerate(cyc):
+    out = np.empty((len(cycles), N_PCT, flat.shape[1]))
+    for i, (ta, tb) in enumerate(cycles):
         tq = ta + (tb - ta) * np.linspace(0.0, 1.0, N_PCT)
         out[i] = np.stack([np.interp(tq, t, col) for col in flat.T], axis=1)
-    return out.reshape((len(cyc), N_PCT) + y.shape[1:])
+    return out.reshape((len(cycles), N_PCT) + y.shape[1:])
 
 
 def toe_off_pct(traj: dict, cyc: Sequence[tuple[float, float]]) -> np.ndarray:
@@ -249,7 +249,8 @@ def fig4_comparison(traj: dict, metrics: dict, path) -> None:
         first = m == 0
         sel = prim & np.isin(onoff["muscle_code"], PERRY_CODES[mus])
         for k, (on, off) in enumerate(zip(onoff["on_pct_gait_cycle"][sel], onoff["off_pct_gait_cycle"][sel])):
-            ax.axvspan(on, off, color=BAND_C, alpha=0.6, lw=0, label="EMG on (Perry 1992)" if first and k == 0 else None)
+            ax.axvspan(on, off, color="0.87", lw=0, zorder=0,  # opaque: overlapping bursts form a union
+                       label="EMG on (Perry 1992)" if first and k == 0 else None)
         if mus in ENVELOPE_COLS:
             e = env[ENVELOPE_COLS[mus]]
             ax.plot(env["pct_gait_cycle"], e / np.nanmax(e), color="0.35", lw=1.0, ls="--",

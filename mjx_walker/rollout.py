@@ -103,19 +103,22 @@ def _points(w: Walker, p: WalkerParams, s: State, hat_length: float):
     return jnp.stack(out)
 
 
-def _record(w: Walker, p: WalkerParams, s: State, hat_length: float) -> Record:
-    return Record(step=s.step, qpos=s.data.qpos, qvel=s.data.qvel, phi=s.phi, phi_hat=s.phi_hat, grf=s.grf,
-                  act=s.act, in_contact=s.in_contact, outcome=s.outcome, n_touchdown=s.n_touchdown,
-                  n_liftoff=s.n_liftoff, last_touchdown=s.last_touchdown, last_liftoff=s.last_liftoff,
-                  points=_points(w, p, s, hat_length))
+def _record(w: Walker, p: WalkerParams, s: State, hat_length: float, lean: bool = False) -> Record:
+    empty = jnp.zeros((0,), s.grf.dtype)
+    return Record(step=s.step, qpos=s.data.qpos, qvel=empty if lean else s.data.qvel, phi=s.phi,
+                  phi_hat=s.phi_hat, grf=s.grf, act=empty if lean else s.act, in_contact=s.in_contact,
+                  outcome=s.outcome, n_touchdown=s.n_touchdown, n_liftoff=s.n_liftoff,
+                  last_touchdown=s.last_touchdown, last_liftoff=s.last_liftoff,
+                  points=empty if lean else _points(w, p, s, hat_length))
 
 
-def make_chunk(w: Walker, n_records: int, record_every: int, hat_length: float = 0.45, batched: bool = False):
+def make_chunk(w: Walker, n_records: int, record_every: int, hat_length: float = 0.45, batched: bool = False,
+               lean: bool = False):
     """A jitted function ``(p, s, snap) -> (s, snap, records)`` running ``n_records * record_every`` steps.
 
     ``snap`` is updated to the state just after every right-foot touchdown (the snapshot holds the
     state at the step the touchdown was detected). With ``batched``, all arguments carry a leading
-    case axis.
+    case axis. ``lean`` records drop qvel, activations and stick-figure points (for searches).
     """
 
     def inner(p, carry):
@@ -128,7 +131,7 @@ def make_chunk(w: Walker, n_records: int, record_every: int, hat_length: float =
     def chunk(p, s, snap):
         def outer(carry, _):
             carry = jax.lax.fori_loop(0, record_every, lambda i, c: inner(p, c), carry)
-            return carry, _record(w, p, carry[0], hat_length)
+            return carry, _record(w, p, carry[0], hat_length, lean)
         (s, snap), rec = jax.lax.scan(outer, (s, snap), None, length=n_records)
         return s, snap, rec
 

@@ -22,23 +22,8 @@ import jax
 import numpy as np
 
 from . import analysis, config as config_mod, model, rollout
+from .analysis import jsonable
 from .config import WalkerConfig
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        return None if not math.isfinite(float(x)) else float(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 def trajectory_arrays(cfg: WalkerConfig, w: model.Walker, rec: dict, m: dict, reset: str,
@@ -90,7 +75,7 @@ def walk(cfg: WalkerConfig, reset: str = "none", seconds: float = 10.0, fixed_tr
     m["dtype"] = str(p.f_max.dtype)
     m["device"] = str(jax.devices()[0])
     events = m.pop("events")
-    metrics = _jsonable(m)
+    metrics = jsonable(m)
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

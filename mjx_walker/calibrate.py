@@ -1,0 +1,397 @@
+"""Batched calibration search (CMA-ES) for a stable, human-like gait in all four reset modes.
+
+The parameters the paper does not fix (or fixes only partly) are searched within bounds given in a
+calibration TOML (``configs/calibrate.toml``); each generation's whole population is one vmapped,
+jitted rollout. Each candidate runs as 4 cases, one per reset mode: every case walks
+``settle_s`` without reset, then its mode is switched on (phi_hat = phi) and the horizon is counted
+from there. The ankle-gain statement of Sec. 3.2 is kept as a constraint: strength parameters of
+the ankle muscles scale F-bar and L-bar together (``scale_pair``), which leaves kappa M^2 F / L-bar
+unchanged while changing the torque capacity F M.
+
+Objective (minimised), per candidate:
+  J = w_survive * sum_modes (1 - t_survived / horizon)           (falls, stalls, instability)
+    + sum_terms min(cap, ((value - target) / tolerance)^2)       (the 'none' case's steady gait)
+Terms: speed, cycle time, duty factor, joint-angle RMS (hip, knee, ankle), vertical GRF peaks,
+touchdowns per stride of each foot. A case that stalls (hip advances less than
+``stall_min_progress_m`` in ``stall_window_s``) ends there: standing still is not walking.
+
+Curriculum: the horizon grows through ``horizons_s`` once the generation's best candidate survives
+the current horizon in every mode counted; reset modes other than 'none' enter the objective from
+``modes_from_horizon_s`` on. Outputs in ``--out``: ``state.pkl`` (resumable), ``history.csv``,
+``best.toml`` (a full walker config), ``best.json`` (its metrics), ``convergence.png``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import json
+import math
+import pickle
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import analysis, config as config_mod, model, rollout
+from .analysis import jsonable
+from .config import RESET_MODES, ConfigError
+
+OBJECTIVE_TERMS = ("speed_m_s", "cycle_s", "duty_factor", "rms_hip", "rms_knee", "rms_ankle",
+                   "grf_first", "grf_second", "touchdowns_r", "touchdowns_l")
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchParam:
+    """One searched coordinate, mapped from the unit interval.
+
+    kind 'set': value = lo + u (hi - lo) written to every key;
+    kind 'scale': factor = lo (hi / lo)^u multiplying every key's base value (log scale);
+    kind 'scale_pair': as 'scale' (used for F-bar and L-bar together: gain-preserving).
+    """
+
+    name: str
+    keys: tuple[str, ...]
+    kind: str
+    lo: float
+    hi: float
+
+    def value(self, u: float) -> float:
+        u = min(1.0, max(0.0, float(u)))
+        if self.kind == "set":
+            return self.lo + u * (self.hi - self.lo)
+        return self.lo * (self.hi / self.lo) ** u
+
+    def unit(self, v: float) -> float:
+        if self.kind == "set":
+            return (v - self.lo) / (self.hi - self.lo)
+        return math.log(v / self.lo) / math.log(self.hi / self.lo)
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibSpec:
+    base_config: Path
+    seed: int
+    population: int
+    sigma0: float
+    max_generations: int
+    settle_s: float
+    horizons_s: tuple[float, ...]
+    modes_from_horizon_s: float
+    record_last_s: float
+    record_interval_s: float
+    overrides: dict
+    targets: dict
+    tolerances: dict
+    w_survive: float
+    cap: float
+    params: tuple[SearchParam, ...]
+
+
+_TOP = {"base_config", "seed", "population", "sigma0", "max_generations", "settle_s", "horizons_s",
+        "modes_from_horizon_s", "record_last_s", "record_interval_s", "overrides", "objective", "param"}
+
+
+def _need(tbl, key, path, kind=float, lo=-math.inf, hi=math.inf):
+    if key not in tbl:
+        raise ConfigError(f"missing key '{path}{key}'")
+    v = tbl[key]
+    if kind in (int, float):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
+            raise ConfigError(f"{path}{key} = {v!r}: allowed range is [{lo}, {hi}]")
+        return kind(v)
+    return v
+
+
+def load_spec(path: str | Path) -> CalibSpec:
+    """Read and validate a calibration TOML."""
+    path = Path(path)
+    d = config_mod.load_dict(path)
+    for k in d:
+        if k not in _TOP:
+            raise ConfigError(f"unknown key '{k}' in {path}; allowed: {', '.join(sorted(_TOP))}")
+    base = (path.parent / _need(d, "base_config", "", str)).resolve()
+    if not base.is_file():
+        raise ConfigError(f"base_config = {d['base_config']!r}: file not found ({base})")
+    obj = d.get("objective", {})
+    targets = obj.get("targets", {})
+    tols = obj.get("tolerances", {})
+    for t in OBJECTIVE_TERMS:
+        if t not in targets or t not in tols:
+            raise ConfigError(f"objective.targets and objective.tolerances must both give '{t}'")
+        if not tols[t] > 0:
+            raise ConfigError(f"objective.tolerances.{t} = {tols[t]}: must be > 0")
+    params = []
+    base_dict = config_mod.load_dict(base)
+    for i, p in enumerate(d.get("param", [])):
+        where = f"param[{i}]."
+        kind = _need(p, "kind", where, str)
+        if kind not in ("set", "scale", "scale_pair"):
+            raise ConfigError(f"{where}kind = {kind!r}: must be 'set', 'scale' or 'scale_pair'")
+        lo, hi = _need(p, "lo", where), _need(p, "hi", where)
+        if not lo < hi or (kind != "set" and lo <= 0):
+            raise ConfigError(f"{where}lo, hi = {lo}, {hi}: need lo < hi (and lo > 0 for scales)")
+        keys = tuple(p["keys"]) if "keys" in p else (_need(p, "key", where, str),)
+        for k in keys:  # every key must exist in the base config
+            config_mod.set_dotted(copy.deepcopy(base_dict), k, 0.0)
+        params.append(SearchParam(name=p.get("name", keys[0]), keys=keys, kind=kind, lo=lo, hi=hi))
+    if not params:
+        raise ConfigError(f"{path}: no [[param]] to search")
+    horizons = tuple(float(h) for h in _need(d, "horizons_s", "", list))
+    if not horizons or any(h <= 0 for h in horizons) or list(horizons) != sorted(horizons):
+        raise ConfigError(f"horizons_s = {horizons}: must be increasing positive seconds")
+    return CalibSpec(
+        base_config=base, seed=_need(d, "seed", "", int, 0, 2 ** 31), population=_need(d, "population", "", int, 4, 100000),
+        sigma0=_need(d, "sigma0", "", float, 1e-3, 1.0), max_generations=_need(d, "max_generations", "", int, 1, 100000),
+        settle_s=_need(d, "settle_s", "", float, 0, 600), horizons_s=horizons,
+        modes_from_horizon_s=_need(d, "modes_from_horizon_s", "", float, 0, 1e4),
+        record_last_s=_need(d, "record_last_s", "", float, 1, 600),
+        record_interval_s=_need(d, "record_interval_s", "", float, 1e-4, 1),
+        overrides=dict(d.get("overrides", {})), targets=dict(targets), tolerances=dict(tols),
+        w_survive=float(obj.get("w_survive", 100.0)), cap=float(obj.get("cap", 25.0)), params=tuple(params))
+
+
+def candidate_dict(spec: CalibSpec, base: dict, u: np.ndarray) -> dict:
+    """The config mapping of one candidate (unit-cube coordinates ``u``)."""
+    d = copy.deepcopy(base)
+    for k, v in spec.overrides.items():
+        config_mod.set_dotted(d, k, v)
+    for prm, ui in zip(spec.params, u):
+        v = prm.value(ui)
+        for k in prm.keys:
+            if prm.kind == "set":
+                config_mod.set_dotted(d, k, v)
+            else:
+                node = d
+                for part in k.split(".")[:-1]:
+                    node = node[part]
+                node[k.split(".")[-1]] = float(node[k.split(".")[-1]]) * v
+    return d
+
+
+def x0_of(spec: CalibSpec, base: dict) -> np.ndarray:
+    """Start of the search: the base config's values (scales at 1), kept off the bounds."""
+    x = []
+    for prm in spec.params:
+        if prm.kind == "set":
+            node = base
+            for part in prm.keys[0].split("."):
+                node = node[part]
+            v = float(node)
+        else:
+            v = 1.0
+        x.append(min(0.95, max(0.05, prm.unit(min(max(v, prm.lo), prm.hi)))))
+    return np.asarray(x)
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *trees)
+
+
+def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ...], log=None):
+    """Run every candidate config in every mode for settle + horizon; returns per-candidate results."""
+    w = model.make_walker(cfgs[0])
+    dt = w.dt
+    settle_steps = int(round(spec.settle_s / dt))
+    plist = []
+    for c in cfgs:
+        for mode in modes:
+            plist.append(model.params_from_config(c, reset=mode, reset_start_s=spec.settle_s, xp=np))
+    p = _stack(plist)
+    every = max(1, int(round(spec.record_interval_s / dt)))
+    n_rec = max(1, int(round(1.0 / (every * dt))))
+    init, fn = _compiled(w, n_rec, every)
+    s = init(p)
+    snap = jax.vmap(rollout.Snapshot.of)(s)
+    chunk_steps = n_rec * every
+    total = spec.settle_s + horizon_s
+    n_chunks = int(math.ceil(round(total / dt) / chunk_steps))
+    rec_from = max(0, n_chunks - int(math.ceil(spec.record_last_s / (chunk_steps * dt))))
+    n_modes = len(modes)
+    none_idx = np.arange(len(cfgs)) * n_modes + modes.index("none")
+    recs = []
+    t0 = time.perf_counter()
+    for k in range(n_chunks):
+        s, snap, rec = fn(p, s, snap)
+        if k >= rec_from:
+            recs.append(jax.device_get(jax.tree_util.tree_map(lambda a: a[none_idx], rec)))
+        if log is not None and (k + 1) % 10 == 0:
+            done = int(jnp.sum(s.outcome != model.Outcome.WALKING))
+            wall = time.perf_counter() - t0
+            log(f"    chunk {k + 1}/{n_chunks}: {done}/{len(plist)} cases ended, "
+                f"{(k + 1) * chunk_steps * dt * len(plist) / wall:.0f} sim-s/wall-s")
+        if bool(jnp.all(s.outcome != model.Outcome.WALKING)):
+            break
+    sim_wall = time.perf_counter() - t0
+    outcome = np.asarray(s.outcome).reshape(len(cfgs), n_modes)
+    ostep = np.asarray(s.outcome_step).reshape(len(cfgs), n_modes)
+    end_step = n_chunks * chunk_steps
+    t_surv = np.where(outcome == model.Outcome.WALKING, horizon_s,
+                      np.clip((ostep - settle_steps) * dt, 0.0, horizon_s))
+    records = {f.name: np.concatenate([np.asarray(getattr(r, f.name)) for r in recs], axis=1)
+               for f in dataclasses.fields(rollout.Record)} if recs else None
+    results = []
+    for i, c in enumerate(cfgs):
+        metrics = None
+        if records is not None:
+            rec_i = {k: v[i] for k, v in records.items()}
+            rec_i["step"] = rec_i["step"] - 0
+            metrics = analysis.gait_metrics(c, w, rec_i, "none")
+            metrics.pop("events", None)
+        results.append({"t_survived": {m: float(t_surv[i, j]) for j, m in enumerate(modes)},
+                        "outcome": {m: model.Outcome(int(outcome[i, j])).name.lower() for j, m in enumerate(modes)},
+                        "metrics": metrics})
+    info = {"cases": len(plist), "sim_wall_s": sim_wall, "sim_s_per_wall_s": end_step * dt * len(plist) / sim_wall}
+    return results, info
+
+
+_CHUNK_CACHE: dict = {}
+
+
+def _compiled(w, n_rec, every):
+    # The searched parameters are all WalkerParams leaves, so the MJCF (and hence the compiled
+    # functions) are the same for every candidate: build them once per chunk shape.
+    key = (w.mj_model.nq, w.dt, n_rec, every)
+    if key not in _CHUNK_CACHE:
+        _CHUNK_CACHE.clear()
+        _CHUNK_CACHE[key] = (jax.jit(jax.vmap(lambda q: model.init_state(w, q))),
+                             rollout.make_chunk(w, n_rec, every, batched=True, lean=True))
+    return _CHUNK_CACHE[key]
+
+
+def gait_terms(m: dict | None) -> dict[str, float]:
+    """The objective's gait quantities from a metrics dict (NaN where not measurable)."""
+    nan = float("nan")
+    if m is None:
+        return {t: nan for t in OBJECTIVE_TERMS}
+    g = m.get("grf_peaks_bw", {})
+    rms = m.get("rms_deg", {})
+    return {"speed_m_s": m.get("speed_m_s", nan), "cycle_s": m.get("cycle_s", nan),
+            "duty_factor": m.get("duty_factor", nan), "rms_hip": rms.get("hip", nan),
+            "rms_knee": rms.get("knee", nan), "rms_ankle": rms.get("ankle", nan),
+            "grf_first": g.get("first", nan), "grf_second": g.get("second", nan),
+            "touchdowns_r": m.get("touchdowns_per_stride", nan),
+            "touchdowns_l": m.get("left_touchdowns_per_stride", nan)}
+
+
+def objective(spec: CalibSpec, res: dict, horizon_s: float, modes_counted: tuple[str, ...]) -> float:
+    """J of one candidate (see module docstring); lower is better."""
+    surv = sum(1.0 - res["t_survived"][m] / horizon_s for m in modes_counted)
+    J = spec.w_survive * surv
+    terms = gait_terms(res["metrics"])
+    for t, v in terms.items():
+        if not np.isfinite(v):
+            J += spec.cap
+        else:
+            J += min(spec.cap, ((v - spec.targets[t]) / spec.tolerances[t]) ** 2)
+    return float(J)
+
+
+def _plot_history(hist: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = [h["generation"] for h in hist]
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax[0].semilogy(g, [h["best_J"] for h in hist], label="best J")
+    ax[0].semilogy(g, [h["median_J"] for h in hist], label="median J")
+    ax[0].semilogy(g, [h["best_so_far_J"] for h in hist], "k--", label="best so far")
+    ax[0].set_ylabel("objective J")
+    ax[0].legend()
+    ax[1].plot(g, [h["horizon_s"] for h in hist], label="horizon (s)")
+    ax[1].plot(g, [h["best_min_survival_s"] for h in hist], label="best candidate: min survival over modes (s)")
+    ax[1].set_xlabel("generation")
+    ax[1].set_ylabel("s")
+    ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False, log=None) -> dict:
+    """Run (or resume) the search; returns the best candidate's record."""
+    import cma
+
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    spec = load_spec(calib_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    base = config_mod.load_dict(spec.base_config)
+    state_file = out / "state.pkl"
+    if resume and state_file.is_file():
+        st = pickle.loads(state_file.read_bytes())
+        log(f"resumed at generation {st['generation']} (horizon {spec.horizons_s[st['stage']]} s)")
+    else:
+        if state_file.is_file() and not resume:
+            raise ConfigError(f"{state_file} exists: pass --resume to continue it, or choose a new --out")
+        es = cma.CMAEvolutionStrategy(x0_of(spec, base), spec.sigma0,
+                                      {"bounds": [0.0, 1.0], "popsize": spec.population, "seed": spec.seed,
+                                       "verbose": -9})
+        st = {"es": es, "generation": 0, "stage": 0, "best": None, "history": [], "wall_s": 0.0}
+    t_start = time.perf_counter() - st["wall_s"]
+    while st["generation"] < spec.max_generations:
+        es = st["es"]
+        horizon = spec.horizons_s[st["stage"]]
+        modes = RESET_MODES if horizon >= spec.modes_from_horizon_s else ("none",)
+        X = es.ask()
+        dicts = [candidate_dict(spec, base, x) for x in X]
+        cfgs = [config_mod.config_from_dict(d) for d in dicts]
+        results, info = evaluate(spec, cfgs, horizon, modes, log=log)
+        J = [objective(spec, r, horizon, modes) for r in results]
+        es.tell(X, J)
+        ib = int(np.argmin(J))
+        best_surv = min(results[ib]["t_survived"].values())
+        gen = st["generation"] + 1
+        if st["best"] is None or J[ib] < st["best"]["J"] or st["best"]["horizon_s"] < horizon:
+            if st["best"] is None or st["best"]["horizon_s"] <= horizon:
+                st["best"] = {"J": J[ib], "generation": gen, "horizon_s": horizon, "modes": list(modes),
+                              "u": np.asarray(X[ib]).tolist(), "config": dicts[ib], "result": results[ib]}
+        wall = time.perf_counter() - t_start
+        row = {"generation": gen, "horizon_s": horizon, "n_modes": len(modes), "best_J": J[ib],
+               "median_J": float(np.median(J)), "best_so_far_J": st["best"]["J"],
+               "best_min_survival_s": best_surv,
+               "median_survival_none_s": float(np.median([r["t_survived"]["none"] for r in results])),
+               "wall_s": wall, "sim_s_per_wall_s": info["sim_s_per_wall_s"], "cases": info["cases"]}
+        st["history"].append(row)
+        log(f"gen {gen:4d} horizon {horizon:5.1f}s modes {len(modes)}  best J {J[ib]:9.3f}  median J "
+            f"{row['median_J']:9.3f}  best min-survival {best_surv:5.1f}s  median survival(none) "
+            f"{row['median_survival_none_s']:5.1f}s  {info['sim_s_per_wall_s']:.0f} sim-s/wall-s  wall {wall:.0f}s")
+        if best_surv >= horizon and st["stage"] < len(spec.horizons_s) - 1:
+            st["stage"] += 1
+            log(f"  curriculum: horizon -> {spec.horizons_s[st['stage']]} s")
+        st["generation"] = gen
+        st["wall_s"] = wall
+        _write_outputs(out, st, spec)
+        state_file.write_bytes(pickle.dumps(st))
+    return st["best"]
+
+
+def _write_outputs(out: Path, st: dict, spec: CalibSpec) -> None:
+    hist = st["history"]
+    with open(out / "history.csv", "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=list(hist[0]))
+        wr.writeheader()
+        wr.writerows(hist)
+    best = st["best"]
+    header = (f"# Found by `mjx-walker calibrate` (seed {spec.seed}), generation {best['generation']}, "
+              f"horizon {best['horizon_s']} s, J = {best['J']:.4f}.\n")
+    (out / "best.toml").write_text(header + config_mod.dumps_toml(best["config"]))
+    (out / "best.json").write_text(json.dumps(jsonable({k: v for k, v in best.items() if k != "config"}),
+                                              indent=2) + "\n")
+    try:
+        _plot_history(hist, out / "convergence.png")
+    except ImportError:  # a GPU image without matplotlib: plot later with plot_history_file
+        pass
+
+
+def plot_history_file(history_csv: str | Path, png: str | Path) -> None:
+    """Draw ``convergence.png`` from a ``history.csv`` (plots read results files only)."""
+    with open(history_csv) as fh:
+        hist = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    _plot_history(hist, Path(png))

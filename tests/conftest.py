@@ -1,0 +1,43 @@
+"""Shared fixtures for the mjx_walker tests.
+
+float64 is switched on at import so every test (and every jitted function) runs in double precision
+unless it asks otherwise; the default config is read from the repository's ``configs/default.toml``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+
+from mjx_walker import config, model  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIG = REPO / "configs" / "default.toml"
+
+
+@pytest.fixture(scope="session")
+def default_config_path() -> Path:
+    return DEFAULT_CONFIG
+
+
+@pytest.fixture(scope="session")
+def cfg() -> config.WalkerConfig:
+    """The validated default config (frozen, so safe to share)."""
+    return config.load_config(DEFAULT_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def walker(cfg) -> model.Walker:
+    """The free (floating-base) walker built from the default config."""
+    return model.make_walker(cfg)
+
+
+@pytest.fixture(scope="session")
+def params(cfg) -> model.WalkerParams:
+    """Default numeric parameters (float64, reset mode 'none')."""
+    return model.params_from_config(cfg)
