@@ -9,7 +9,7 @@ the ankle muscles scale F-bar and L-bar together (``scale_pair``), which leaves 
 unchanged while changing the torque capacity F M.
 
 Objective (minimised), per candidate:
-  J = w_survive * sum_modes (1 - t_survived / horizon)           (falls, stalls, instability)
+  J = w_survive * sum_modes (1 - t_survived / (settle + horizon)) (falls, stalls, instability)
     + sum_terms min(cap, ((value - target) / tolerance)^2)       (the 'none' case's steady gait)
 Terms: speed, cycle time, duty factor, joint-angle RMS (hip, knee, ankle), vertical GRF peaks,
 touchdowns per stride of each foot. A case that stalls (hip advances less than
@@ -196,11 +196,13 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     """Run every candidate config in every mode for settle + horizon; returns per-candidate results."""
     w = model.make_walker(cfgs[0])
     dt = w.dt
-    settle_steps = int(round(spec.settle_s / dt))
+    # Settling (no reset) precedes the counted horizon only when reset modes are evaluated.
+    settle_s = spec.settle_s if modes != ("none",) else 0.0
+    settle_steps = int(round(settle_s / dt))
     plist = []
     for c in cfgs:
         for mode in modes:
-            plist.append(model.params_from_config(c, reset=mode, reset_start_s=spec.settle_s, xp=np))
+            plist.append(model.params_from_config(c, reset=mode, reset_start_s=settle_s, xp=np))
     p = _stack(plist)
     every = max(1, int(round(spec.record_interval_s / dt)))
     n_rec = max(1, int(round(1.0 / (every * dt))))
@@ -208,7 +210,7 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     s = init(p)
     snap = jax.vmap(rollout.Snapshot.of)(s)
     chunk_steps = n_rec * every
-    total = spec.settle_s + horizon_s
+    total = settle_s + horizon_s
     n_chunks = int(math.ceil(round(total / dt) / chunk_steps))
     rec_from = max(0, n_chunks - int(math.ceil(spec.record_last_s / (chunk_steps * dt))))
     n_modes = len(modes)
@@ -230,8 +232,9 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     outcome = np.asarray(s.outcome).reshape(len(cfgs), n_modes)
     ostep = np.asarray(s.outcome_step).reshape(len(cfgs), n_modes)
     end_step = n_chunks * chunk_steps
-    t_surv = np.where(outcome == model.Outcome.WALKING, horizon_s,
-                      np.clip((ostep - settle_steps) * dt, 0.0, horizon_s))
+    # Survival is counted from t = 0 (settling included), so a candidate that falls while settling
+    # still ranks by how long it walked.
+    t_surv = np.where(outcome == model.Outcome.WALKING, total, np.clip(ostep * dt, 0.0, total))
     records = {f.name: np.concatenate([np.asarray(getattr(r, f.name)) for r in recs], axis=1)
                for f in dataclasses.fields(rollout.Record)} if recs else None
     results = []
@@ -242,7 +245,7 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
             rec_i["step"] = rec_i["step"] - 0
             metrics = analysis.gait_metrics(c, w, rec_i, "none")
             metrics.pop("events", None)
-        results.append({"t_survived": {m: float(t_surv[i, j]) for j, m in enumerate(modes)},
+        results.append({"t_survived": {m: float(t_surv[i, j]) for j, m in enumerate(modes)}, "total_s": total,
                         "outcome": {m: model.Outcome(int(outcome[i, j])).name.lower() for j, m in enumerate(modes)},
                         "metrics": metrics})
     info = {"cases": len(plist), "sim_wall_s": sim_wall, "sim_s_per_wall_s": end_step * dt * len(plist) / sim_wall}
@@ -278,9 +281,9 @@ def gait_terms(m: dict | None) -> dict[str, float]:
             "touchdowns_l": m.get("left_touchdowns_per_stride", nan)}
 
 
-def objective(spec: CalibSpec, res: dict, horizon_s: float, modes_counted: tuple[str, ...]) -> float:
+def objective(spec: CalibSpec, res: dict, modes_counted: tuple[str, ...]) -> float:
     """J of one candidate (see module docstring); lower is better."""
-    surv = sum(1.0 - res["t_survived"][m] / horizon_s for m in modes_counted)
+    surv = sum(1.0 - res["t_survived"][m] / res["total_s"] for m in modes_counted)
     J = spec.w_survive * surv
     terms = gait_terms(res["metrics"])
     for t, v in terms.items():
@@ -343,15 +346,15 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
         dicts = [candidate_dict(spec, base, x) for x in X]
         cfgs = [config_mod.config_from_dict(d) for d in dicts]
         results, info = evaluate(spec, cfgs, horizon, modes, log=log)
-        J = [objective(spec, r, horizon, modes) for r in results]
+        J = [objective(spec, r, modes) for r in results]
         es.tell(X, J)
         ib = int(np.argmin(J))
         best_surv = min(results[ib]["t_survived"].values())
         gen = st["generation"] + 1
-        if st["best"] is None or J[ib] < st["best"]["J"] or st["best"]["horizon_s"] < horizon:
-            if st["best"] is None or st["best"]["horizon_s"] <= horizon:
-                st["best"] = {"J": J[ib], "generation": gen, "horizon_s": horizon, "modes": list(modes),
-                              "u": np.asarray(X[ib]).tolist(), "config": dicts[ib], "result": results[ib]}
+        b = st["best"]
+        if b is None or horizon > b["horizon_s"] or (horizon == b["horizon_s"] and J[ib] < b["J"]):
+            st["best"] = {"J": J[ib], "generation": gen, "horizon_s": horizon, "modes": list(modes),
+                          "u": np.asarray(X[ib]).tolist(), "config": dicts[ib], "result": results[ib]}
         wall = time.perf_counter() - t_start
         row = {"generation": gen, "horizon_s": horizon, "n_modes": len(modes), "best_J": J[ib],
                "median_J": float(np.median(J)), "best_so_far_J": st["best"]["J"],
@@ -362,7 +365,7 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
         log(f"gen {gen:4d} horizon {horizon:5.1f}s modes {len(modes)}  best J {J[ib]:9.3f}  median J "
             f"{row['median_J']:9.3f}  best min-survival {best_surv:5.1f}s  median survival(none) "
             f"{row['median_survival_none_s']:5.1f}s  {info['sim_s_per_wall_s']:.0f} sim-s/wall-s  wall {wall:.0f}s")
-        if best_surv >= horizon and st["stage"] < len(spec.horizons_s) - 1:
+        if best_surv >= results[ib]["total_s"] and st["stage"] < len(spec.horizons_s) - 1:
             st["stage"] += 1
             log(f"  curriculum: horizon -> {spec.horizons_s[st['stage']]} s")
         st["generation"] = gen

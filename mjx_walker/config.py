@@ -214,6 +214,8 @@ def _check_value(path: str, value: Any, meta: Mapping[str, Any], ftype: Any) -> 
     is_int = ftype in (int, "int")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{path} = {value!r}: must be a number")
+    if not math.isfinite(value):
+        raise ConfigError(f"{path} = {value!r}: must be finite")
     if is_int:
         if float(value) != int(value):
             raise ConfigError(f"{path} = {value!r}: must be an integer")
@@ -239,7 +241,7 @@ def _build(cls: type, table: Mapping[str, Any], path: str) -> Any:
         if key not in fields:
             near = difflib.get_close_matches(key, fields, n=1)
             hint = f"; did you mean '{near[0]}'?" if near else ""
-            raise ConfigError(f"unknown key '{path}.{key}'{hint}")
+            raise ConfigError(f"unknown key '{path + '.' if path else ''}{key}'{hint}")
     kwargs = {}
     for name, f in fields.items():
         full = f"{path}.{name}" if path else name

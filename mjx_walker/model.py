@@ -208,7 +208,11 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
 def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: float = 0.0,
                        dtype=None, xp=jnp) -> WalkerParams:
     """Numeric parameters of one case from a validated config (``xp=np`` gives host arrays)."""
-    dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+    native = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = dtype or native
+    if jnp.dtype(dtype) != jnp.dtype(native):
+        raise ValueError(f"dtype {jnp.dtype(dtype).name} with jax_enable_x64={jax.config.jax_enable_x64}: precision "
+                         "is process-wide (the MJX model follows it); set jax_enable_x64 to choose float32/float64")
     mus = [cfg.muscle(n) for n in MUSCLES]
     ref = reference.reference_curves(cfg.reference)
     dt = cfg.sim.dt_s
