@@ -22,9 +22,8 @@ import numpy as np
 
 from . import model, muscles, reference
 from .config import WalkerConfig
+from .contact import MIN_SWING_S
 
-MIN_SWING_S = 0.1
-"""A touchdown counts as a heel contact only after this long in the air (s)."""
 
 
 def events(rec: dict, leg: int) -> tuple[np.ndarray, np.ndarray]:

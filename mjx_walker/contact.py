@@ -19,6 +19,10 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+MIN_SWING_S = 0.1
+"""A touchdown counts as a heel contact (a new stride) only after this long in the air (s); other
+touchdowns are spurious (chatter, swing scuffing). Used by the analysis and the steady-state snapshot."""
+
 
 def point_forces(x, z, vx, vz, anchor, touching_prev, kx, cx, kz, cz):
     """Ground force on each contact point.

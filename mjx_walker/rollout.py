@@ -20,6 +20,7 @@ import numpy as np
 from mujoco import mjx
 
 from . import model
+from .contact import MIN_SWING_S
 from .model import State, Walker, WalkerParams
 
 
@@ -116,15 +117,18 @@ def make_chunk(w: Walker, n_records: int, record_every: int, hat_length: float =
                lean: bool = False):
     """A jitted function ``(p, s, snap) -> (s, snap, records)`` running ``n_records * record_every`` steps.
 
-    ``snap`` is updated to the state just after every right-foot touchdown (the snapshot holds the
-    state at the step the touchdown was detected). With ``batched``, all arguments carry a leading
+    ``snap`` is updated to the state just after every right heel contact (a touchdown after at least
+    ``contact.MIN_SWING_S`` in the air; the snapshot holds the state at the step it was detected). With ``batched``, all arguments carry a leading
     case axis. ``lean`` records drop qvel, activations and stick-figure points (for searches).
     """
+
+    min_swing = int(round(MIN_SWING_S / w.dt))
 
     def inner(p, carry):
         s, snap = carry
         s = model.step(w, p, s)
-        hc = s.last_touchdown[0] == s.step - 1
+        swing = (s.last_liftoff[0] < 0) | (s.last_touchdown[0] - s.last_liftoff[0] >= min_swing)
+        hc = (s.last_touchdown[0] == s.step - 1) & swing
         snap = jax.tree_util.tree_map(lambda a, b: jnp.where(hc, a, b), Snapshot.of(s), snap)
         return s, snap
 
