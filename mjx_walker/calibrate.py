@@ -192,12 +192,17 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *trees)
 
 
-def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ...], log=None):
-    """Run every candidate config in every mode for settle + horizon; returns per-candidate results."""
+def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ...], log=None,
+             all_metrics: bool = False, settle_s: float | None = None):
+    """Run every candidate config in every mode for settle + horizon; returns per-candidate results.
+
+    Gait metrics are computed for the 'none' case of each candidate (``all_metrics``: every mode's).
+    """
     w = model.make_walker(cfgs[0])
     dt = w.dt
     # Settling (no reset) precedes the counted horizon only when reset modes are evaluated.
-    settle_s = spec.settle_s if modes != ("none",) else 0.0
+    if settle_s is None:
+        settle_s = spec.settle_s if modes != ("none",) else 0.0
     settle_steps = int(round(settle_s / dt))
     plist = []
     for c in cfgs:
@@ -214,7 +219,8 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     n_chunks = int(math.ceil(round(total / dt) / chunk_steps))
     rec_from = max(0, n_chunks - int(math.ceil(spec.record_last_s / (chunk_steps * dt))))
     n_modes = len(modes)
-    none_idx = np.arange(len(cfgs)) * n_modes + modes.index("none")
+    none_idx = (np.arange(len(plist)) if all_metrics
+                else np.arange(len(cfgs)) * n_modes + modes.index("none"))
     recs = []
     t0 = time.perf_counter()
     for k in range(n_chunks):
@@ -237,17 +243,21 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     t_surv = np.where(outcome == model.Outcome.WALKING, total, np.clip(ostep * dt, 0.0, total))
     records = {f.name: np.concatenate([np.asarray(getattr(r, f.name)) for r in recs], axis=1)
                for f in dataclasses.fields(rollout.Record)} if recs else None
+    def metrics_of(row, cfg, mode):
+        if records is None:
+            return None
+        m = analysis.gait_metrics(cfg, w, {k: v[row] for k, v in records.items()}, mode)
+        m.pop("events", None)
+        return m
+
     results = []
     for i, c in enumerate(cfgs):
-        metrics = None
-        if records is not None:
-            rec_i = {k: v[i] for k, v in records.items()}
-            rec_i["step"] = rec_i["step"] - 0
-            metrics = analysis.gait_metrics(c, w, rec_i, "none")
-            metrics.pop("events", None)
-        results.append({"t_survived": {m: float(t_surv[i, j]) for j, m in enumerate(modes)}, "total_s": total,
-                        "outcome": {m: model.Outcome(int(outcome[i, j])).name.lower() for j, m in enumerate(modes)},
-                        "metrics": metrics})
+        res = {"t_survived": {m: float(t_surv[i, j]) for j, m in enumerate(modes)}, "total_s": total,
+               "outcome": {m: model.Outcome(int(outcome[i, j])).name.lower() for j, m in enumerate(modes)},
+               "metrics": metrics_of(i * n_modes + modes.index("none") if all_metrics else i, c, "none")}
+        if all_metrics:
+            res["metrics_by_mode"] = {m: metrics_of(i * n_modes + j, c, m) for j, m in enumerate(modes)}
+        results.append(res)
     info = {"cases": len(plist), "sim_wall_s": sim_wall, "sim_s_per_wall_s": end_step * dt * len(plist) / sim_wall}
     return results, info
 
@@ -375,6 +385,18 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
     return st["best"]
 
 
+def walk_config(spec: CalibSpec, cand: dict) -> dict:
+    """A candidate's config for ``walk``: the search-only overrides (e.g. the stall rule) undone."""
+    d = copy.deepcopy(cand)
+    base = config_mod.load_dict(spec.base_config)
+    for k in spec.overrides:
+        node = base
+        for part in k.split("."):
+            node = node[part]
+        config_mod.set_dotted(d, k, node)
+    return d
+
+
 def _write_outputs(out: Path, st: dict, spec: CalibSpec) -> None:
     hist = st["history"]
     with open(out / "history.csv", "w", newline="") as fh:
@@ -384,7 +406,7 @@ def _write_outputs(out: Path, st: dict, spec: CalibSpec) -> None:
     best = st["best"]
     header = (f"# Found by `mjx-walker calibrate` (seed {spec.seed}), generation {best['generation']}, "
               f"horizon {best['horizon_s']} s, J = {best['J']:.4f}.\n")
-    (out / "best.toml").write_text(header + config_mod.dumps_toml(best["config"]))
+    (out / "best.toml").write_text(header + config_mod.dumps_toml(walk_config(spec, best["config"])))
     (out / "best.json").write_text(json.dumps(jsonable({k: v for k, v in best.items() if k != "config"}),
                                               indent=2) + "\n")
     try:
@@ -398,3 +420,22 @@ def plot_history_file(history_csv: str | Path, png: str | Path) -> None:
     with open(history_csv) as fh:
         hist = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
     _plot_history(hist, Path(png))
+
+
+def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_path: str | Path | None = None,
+                log=None) -> list[dict]:
+    """All four reset modes of each config in one batched rollout (the ``walk`` protocol: settle without
+    reset for ``settle_s``, switch the mode on, count ``seconds``); per-mode survival and gait metrics."""
+    cfgs = [config_mod.load_config(p) for p in config_paths]
+    spec = CalibSpec(base_config=Path(config_paths[0]), seed=0, population=len(cfgs), sigma0=0.1, max_generations=1,
+                     settle_s=settle_s, horizons_s=(seconds,), modes_from_horizon_s=0.0,
+                     record_last_s=min(seconds, 20.0), record_interval_s=cfgs[0].sim.record_interval_s,
+                     overrides={}, targets={}, tolerances={}, w_survive=0.0, cap=0.0, params=())
+    results, info = evaluate(spec, cfgs, seconds, RESET_MODES, log=log, all_metrics=True, settle_s=settle_s)
+    out = [{"config": str(p), "seconds_counted": seconds, "settle_s": settle_s, "device": str(jax.devices()[0]),
+            "dtype": str(jnp.zeros(()).dtype), "survived_s": {m: r["t_survived"][m] - settle_s for m in RESET_MODES},
+            "outcome": r["outcome"], "metrics_by_mode": r["metrics_by_mode"], "sim_s_per_wall_s": info["sim_s_per_wall_s"]}
+           for p, r in zip(config_paths, results)]
+    if out_path is not None:
+        Path(out_path).write_text(json.dumps(jsonable(out), indent=2) + "\n")
+    return out

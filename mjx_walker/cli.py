@@ -60,6 +60,12 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, help="output directory (state, history, best config)")
     c.add_argument("--resume", action="store_true", help="continue from the state file in --out")
     c.add_argument("--precision", default="auto", choices=("auto", "float32", "float64"))
+    k = sub.add_parser("modes", help="all four reset modes of one or more configs in one batched rollout")
+    k.add_argument("configs", nargs="+", help="walker TOML files")
+    k.add_argument("--seconds", type=_positive_seconds, default=60.0, help="counted after settling")
+    k.add_argument("--settle", type=float, default=10.0, help="seconds without reset before the switch")
+    k.add_argument("--out", default=None, help="write the results as JSON here")
+    k.add_argument("--precision", default="auto", choices=("auto", "float32", "float64"))
     return ap
 
 
@@ -78,6 +84,15 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps({k: m[k] for k in ("outcome", "seconds", "cycle_s", "duty_factor", "speed_m_s",
                                                  "rms_deg") if k in m}))
             print(f"wrote {Path(out).resolve()}")
+            return 0
+        if args.command == "modes":
+            from .calibrate import check_modes
+
+            res = check_modes(args.configs, args.seconds, args.settle, args.out)
+            for r in res:
+                print(r["config"], {m: round(v, 3) for m, v in r["survived_s"].items()},
+                      {m: {k: (mm or {}).get(k) for k in ("cycle_s", "duty_factor", "cycle_change_pct")}
+                       for m, mm in r["metrics_by_mode"].items()})
             return 0
         if args.command == "calibrate":
             from .calibrate import calibrate
