@@ -9,6 +9,8 @@ Works on the numpy record dict of :func:`mjx_walker.rollout.run`. Definitions:
 - a gait cycle runs from one right HC to the next; the steady window is the last ``steady_cycles``
   complete cycles before the end of the run (or the fall). Without ground contact (fixed trunk) the
   cycles are the wraps of the right oscillator phase.
+- GRF: the right foot's mean cycle in body weights; vertical peaks in the first and second half of
+  stance; RMS against Winter's trial over the whole cycle (vertical and horizontal).
 - joint-angle RMS: the right leg's mean cycle (resampled on 101 points of % cycle) against the
   measured curve at the same % cycle (``reference.winter_stride``), degrees. Tracking RMS: the
   instantaneous angles against the controller's own desired angles theta*(phi(t)).
@@ -141,7 +143,8 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, t_of
         m.update(cycle_s=nan, cycle_change_pct=nan, duty_factor=nan, speed_m_s=nan, stride_m=nan,
                  steady_window_s=None, rms_deg={j: nan for j in ("hip", "knee", "ankle")},
                  tracking_rms_deg={j: nan for j in ("hip", "knee", "ankle")},
-                 grf_peaks_bw={"first": nan, "second": nan, "max": nan}, touchdowns_per_stride=nan)
+                 grf_peaks_bw={"first": nan, "second": nan, "max": nan}, touchdowns_per_stride=nan,
+                 grf_x_peak_bw=nan, grf_rms_bw={"vertical": nan, "horizontal": nan})
         return m
     a0, b1 = bounds[0][0], bounds[-1][1]
     T = np.array([(b - a) * dt for a, b in bounds])
@@ -160,7 +163,8 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, t_of
                              for i, j in enumerate(("hip", "knee", "ankle"))}
     if w.fixed_trunk:
         m.update(duty_factor=nan, speed_m_s=nan, stride_m=nan, touchdowns_per_stride=nan,
-                 grf_peaks_bw={"first": nan, "second": nan, "max": nan})
+                 grf_peaks_bw={"first": nan, "second": nan, "max": nan}, grf_x_peak_bw=nan,
+                 grf_rms_bw={"vertical": nan, "horizontal": nan})
         return m
 
     duty = [(t - a) / (b - a) for (a, b), t in zip(bounds, to[-len(bounds):]) if t > 0] if hc.size >= 2 else []
@@ -178,6 +182,12 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, t_of
     end = max(half + 1, int(round(100 * d)))
     m["grf_peaks_bw"] = {"first": float(fz[:half].max()), "second": float(fz[half:end].max()),
                          "max": float((rec["grf"][sel, 0, 1] / bw).max())}
+    fx = resample_cycles(rec, rec["grf"][:, 0, 0] / bw, bounds).mean(0)
+    m["grf_x_peak_bw"] = float(np.abs(fx).max())
+    wc = reference.winter_cycle()
+    meas_fz = np.interp(pct * 100, wc["pct_gait_cycle"], wc["grf_vertical_BW"])
+    meas_fx = np.interp(pct * 100, wc["pct_gait_cycle"], wc["grf_horizontal_BW"])
+    m["grf_rms_bw"] = {"vertical": _rms(fz, meas_fz), "horizontal": _rms(fx, meas_fx)}
     return m
 
 

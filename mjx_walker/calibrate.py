@@ -12,6 +12,7 @@ Objective (minimised), per candidate:
   J = w_survive * sum_modes (1 - t_survived / (settle + horizon)) (falls, stalls, instability)
     + sum_terms min(cap, ((value - target) / tolerance)^2)       (the 'none' case's steady gait)
 Terms: speed, cycle time, duty factor, joint-angle RMS (hip, knee, ankle), vertical GRF peaks,
+the largest horizontal GRF of the mean cycle, the vertical GRF's RMS against Winter's curve,
 touchdowns per stride of each foot. A case that stalls (hip advances less than
 ``stall_min_progress_m`` in ``stall_window_s``) ends there: standing still is not walking.
 
@@ -24,6 +25,7 @@ the current horizon in every mode counted; reset modes other than 'none' enter t
 from __future__ import annotations
 
 import copy
+import difflib
 import csv
 import dataclasses
 import json
@@ -42,7 +44,7 @@ from .analysis import jsonable
 from .config import RESET_MODES, ConfigError
 
 OBJECTIVE_TERMS = ("speed_m_s", "cycle_s", "duty_factor", "rms_hip", "rms_knee", "rms_ankle",
-                   "grf_first", "grf_second", "touchdowns_r", "touchdowns_l")
+                   "grf_first", "grf_second", "grf_x_peak", "grf_rms_vertical", "touchdowns_r", "touchdowns_l")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,9 +122,13 @@ def load_spec(path: str | Path) -> CalibSpec:
     obj = d.get("objective", {})
     targets = obj.get("targets", {})
     tols = obj.get("tolerances", {})
-    for t in OBJECTIVE_TERMS:
+    for t in set(targets) | set(tols):
+        if t not in OBJECTIVE_TERMS:
+            near = difflib.get_close_matches(t, OBJECTIVE_TERMS, n=1)
+            raise ConfigError(f"objective term '{t}' unknown{'; did you mean ' + repr(near[0]) + '?' if near else ''}"
+                              f" (known: {', '.join(OBJECTIVE_TERMS)})")
         if t not in targets or t not in tols:
-            raise ConfigError(f"objective.targets and objective.tolerances must both give '{t}'")
+            raise ConfigError(f"objective term '{t}': objective.targets and objective.tolerances must both give it")
         if not tols[t] > 0:
             raise ConfigError(f"objective.tolerances.{t} = {tols[t]}: must be > 0")
     params = []
@@ -287,6 +293,8 @@ def gait_terms(m: dict | None) -> dict[str, float]:
             "duty_factor": m.get("duty_factor", nan), "rms_hip": rms.get("hip", nan),
             "rms_knee": rms.get("knee", nan), "rms_ankle": rms.get("ankle", nan),
             "grf_first": g.get("first", nan), "grf_second": g.get("second", nan),
+            "grf_x_peak": m.get("grf_x_peak_bw", nan),
+            "grf_rms_vertical": m.get("grf_rms_bw", {}).get("vertical", nan),
             "touchdowns_r": m.get("touchdowns_per_stride", nan),
             "touchdowns_l": m.get("left_touchdowns_per_stride", nan)}
 
@@ -296,7 +304,8 @@ def objective(spec: CalibSpec, res: dict, modes_counted: tuple[str, ...]) -> flo
     surv = sum(1.0 - res["t_survived"][m] / res["total_s"] for m in modes_counted)
     J = spec.w_survive * surv
     terms = gait_terms(res["metrics"])
-    for t, v in terms.items():
+    for t in spec.targets:
+        v = terms[t]
         if not np.isfinite(v):
             J += spec.cap
         else:
