@@ -18,6 +18,9 @@ from mjx_walker import config, model  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / "configs" / "default.toml"
+SUBSTITUTE_CONFIG = REPO / "configs" / "substitute_gains.toml"
+"""The physics tests run on the substitute parameter set with the paper's ankle gains: a fixed
+reference that the calibration (which moves ``default.toml``) does not change."""
 
 
 @pytest.fixture(scope="session")
@@ -27,8 +30,8 @@ def default_config_path() -> Path:
 
 @pytest.fixture(scope="session")
 def cfg() -> config.WalkerConfig:
-    """The validated default config (frozen, so safe to share)."""
-    return config.load_config(DEFAULT_CONFIG)
+    """The validated substitute config (frozen, so safe to share)."""
+    return config.load_config(SUBSTITUTE_CONFIG)
 
 
 @pytest.fixture(scope="session")

@@ -9,7 +9,7 @@ import tomllib
 
 import pytest
 
-from mjx_walker import config
+from mjx_walker import muscles, config
 from mjx_walker.config import ConfigError
 
 
@@ -30,19 +30,31 @@ def _error(data) -> str:
     return str(exc.value)
 
 
-def test_default_config_loads(cfg, default_config_path):
-    """The shipped default validates, with the paper's values where the paper gives them."""
+@pytest.mark.parametrize("name", ["default.toml", "substitute_gains.toml", "substitute.toml"])
+def test_shipped_configs_keep_the_papers_values(default_config_path, name):
+    """Every shipped config validates, with the paper's values where the paper gives them (sigma is
+    calibrated in the default: a listed deviation)."""
+    cfg = config.load_config(default_config_path.parent / name)
     assert isinstance(cfg, config.WalkerConfig)
     assert cfg.body.mass_kg == 56.7
     assert cfg.cpg.omega_rad_s == pytest.approx(2 * math.pi)
-    assert (cfg.controller.kappa, cfg.controller.sigma) == (190.0, 8.0)
+    assert cfg.controller.kappa == 190.0
+    assert cfg.controller.sigma == 8.0 or name == "default.toml"
     assert (cfg.cpg.k_delta, cfg.cpg.k_hat) == (1.0, 10.0)
     assert (cfg.ground.kz_N_m, cfg.ground.cz_Ns_m, cfg.ground.kx_N_m, cfg.ground.cx_Ns_m) == (2.5e4, 5e2, 5e3, 1e2)
     assert cfg.joints.neutral_knee_rad == -0.52
     assert [cfg.muscle(m).f_max_N > 0 for m in config.MUSCLES] == [True] * 9
     assert isinstance(cfg.reference.n_harmonics, int)
-    # the packaged-default lookup finds the same file
-    assert config.load_config(None) == cfg
+    assert (cfg.joints.viscosity_hip_Nms, cfg.joints.viscosity_knee_Nms, cfg.joints.viscosity_ankle_Nms) == (
+        1.09, 3.17, 0.943)
+    if name != "substitute.toml":  # the raw substitutes are what the gain statement corrects
+        g = muscles.ankle_gains(cfg)
+        for key, paper in (("flexion_double", 1.9), ("extension_double", 7.4), ("flexion_single", 0.95),
+                           ("extension_single", 3.7)):
+            assert abs(g[key] / paper - 1) < 0.10, (name, key, g[key])
+    # the packaged-default lookup finds the default file
+    if name == "default.toml":
+        assert config.load_config(None) == cfg
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.body.mass_kg = 1.0  # type: ignore[misc]
 

@@ -193,7 +193,7 @@ def test_float32_matches_float64_over_one_second(sim, cfg, tmp_path):
     out = tmp_path / "f32.npz"
     env = dict(os.environ, JAX_ENABLE_X64="0",
                PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.run([sys.executable, str(script), str(REPO / "configs" / "default.toml"), str(out),
+    proc = subprocess.run([sys.executable, str(script), str(REPO / "configs" / "substitute_gains.toml"), str(out),
                            str(n // CHUNK)], env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = np.load(out)
