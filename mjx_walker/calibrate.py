@@ -448,3 +448,53 @@ def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_pa
     if out_path is not None:
         Path(out_path).write_text(json.dumps(jsonable(out), indent=2) + "\n")
     return out
+
+
+def ablation(base_path: str | Path, calibrated_path: str | Path, seconds: float, settle_s: float,
+             out_path: str | Path | None = None, log=None) -> list[dict]:
+    """What each calibrated value changes: revert one value at a time to the base config's and measure
+    time to fall in each reset mode (the ``walk`` protocol), all variants in one batched rollout.
+
+    Values that a search parameter changes together (e.g. F-bar and L-bar of a gain-preserving pair,
+    or a muscle group's strength) are reverted together: keys sharing a muscle group are grouped by
+    their common ratio to the base.
+    """
+    base = config_mod.load_dict(base_path)
+    cal = config_mod.load_dict(calibrated_path)
+
+    def flat(d, p=""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from flat(v, p + k + ".")
+            else:
+                yield p + k, v
+
+    fb, fc = dict(flat(base)), dict(flat(cal))
+    changed = [k for k in fc if fc[k] != fb.get(k)]
+    groups: dict[str, list[str]] = {}
+    for k in changed:
+        if k.startswith("muscles.") and isinstance(fc[k], float) and fb[k]:
+            label = f"muscles x{fc[k] / fb[k]:.4f}"  # keys scaled by one search factor move together
+        else:
+            label = k
+        groups.setdefault(label, []).append(k)
+    variants = [("calibrated", [])] + [(", ".join(v), v) for v in groups.values()] + [("base", changed)]
+    cfgs, names = [], []
+    for name, keys in variants:
+        d = copy.deepcopy(cal)
+        for k in keys:
+            config_mod.set_dotted(d, k, fb[k])
+        cfgs.append(config_mod.config_from_dict(d))
+        names.append(name)
+    spec = CalibSpec(base_config=Path(base_path), seed=0, population=len(cfgs), sigma0=0.1, max_generations=1,
+                     settle_s=settle_s, horizons_s=(seconds,), modes_from_horizon_s=0.0,
+                     record_last_s=min(seconds, 10.0), record_interval_s=cfgs[0].sim.record_interval_s,
+                     overrides={}, targets={}, tolerances={}, w_survive=0.0, cap=0.0, params=())
+    results, _ = evaluate(spec, cfgs, seconds, RESET_MODES, log=log, settle_s=settle_s)
+    rows = []
+    for name, (label, keys), r in zip(names, variants, results):
+        rows.append({"reverted": name, "values": {k: [fc[k], fb[k]] for k in keys},
+                     "walked_s": {m: r["t_survived"][m] for m in RESET_MODES}, "outcome": r["outcome"]})
+    if out_path is not None:
+        Path(out_path).write_text(json.dumps(jsonable(rows), indent=2) + "\n")
+    return rows

@@ -66,6 +66,13 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--settle", type=float, default=10.0, help="seconds without reset before the switch")
     k.add_argument("--out", default=None, help="write the results as JSON here")
     k.add_argument("--precision", default="auto", choices=("auto", "float32", "float64"))
+    b = sub.add_parser("ablate", help="revert each calibrated value to the base config's and measure time to fall")
+    b.add_argument("base", help="base walker TOML (e.g. configs/substitute_gains.toml)")
+    b.add_argument("calibrated", help="calibrated walker TOML (e.g. configs/default.toml)")
+    b.add_argument("--seconds", type=_positive_seconds, default=30.0, help="counted after settling")
+    b.add_argument("--settle", type=float, default=10.0, help="seconds without reset before the switch")
+    b.add_argument("--out", default=None, help="write the results as JSON here")
+    b.add_argument("--precision", default="auto", choices=("auto", "float32", "float64"))
     return ap
 
 
@@ -93,6 +100,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(r["config"], {m: round(v, 3) for m, v in r["survived_s"].items()},
                       {m: {k: (mm or {}).get(k) for k in ("cycle_s", "duty_factor", "cycle_change_pct")}
                        for m, mm in r["metrics_by_mode"].items()})
+            return 0
+        if args.command == "ablate":
+            from .calibrate import ablation
+
+            for r in ablation(args.base, args.calibrated, args.seconds, args.settle, args.out):
+                print(f"{r['reverted'][:70]:70s}", {m: round(v, 2) for m, v in r["walked_s"].items()})
             return 0
         if args.command == "calibrate":
             from .calibrate import calibrate
