@@ -98,12 +98,8 @@ def _rms(a, b) -> float:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
-def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, t_offset_steps: int = 0) -> dict:
-    """All metrics of ``metrics.json`` for one recorded run (see module docstring).
-
-    ``t_offset_steps`` is the step count that the record's step 0 corresponds to in the reported
-    time (non-zero when a run continues from a settling phase).
-    """
+def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str) -> dict:
+    """All metrics of ``metrics.json`` for one recorded run (see module docstring); steps are absolute."""
     dt = w.dt
     bw = cfg.body.mass_kg * cfg.body.gravity_m_s2
     outcome = int(rec["outcome"][-1])
@@ -151,7 +147,7 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, t_of
     m["cycle_s"] = float(T.mean())
     m["cycle_sd_s"] = float(T.std())
     m["cycle_change_pct"] = float(100 * np.max(np.abs(np.diff(T))) / T.mean()) if T.size > 1 else nan
-    m["steady_window_s"] = [float((a0 + t_offset_steps) * dt), float((b1 + t_offset_steps) * dt)]
+    m["steady_window_s"] = [float(a0 * dt), float(b1 * dt)]
 
     cyc = resample_cycles(rec, angles[:, 0], bounds)  # (c, 101, 3)
     mean_cycle = cyc.mean(0)
@@ -191,8 +187,8 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, t_of
     return m
 
 
-def event_times(m: dict, dt: float, t_offset_steps: int = 0) -> dict[str, np.ndarray]:
+def event_times(m: dict, dt: float) -> dict[str, np.ndarray]:
     """Event times (s) for the trajectory file, from ``gait_metrics``'s ``events``."""
     ev = m["events"]
-    return {k.replace("_steps", "_t"): (np.asarray(v, float) + t_offset_steps) * dt
+    return {k.replace("_steps", "_t"): np.asarray(v, float) * dt
             for k, v in ev.items()}

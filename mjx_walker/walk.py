@@ -26,8 +26,7 @@ from .analysis import jsonable
 from .config import WalkerConfig
 
 
-def trajectory_arrays(cfg: WalkerConfig, w: model.Walker, rec: dict, m: dict, reset: str,
-                      t_offset_steps: int = 0) -> dict[str, np.ndarray]:
+def trajectory_arrays(cfg: WalkerConfig, w: model.Walker, rec: dict, m: dict, reset: str) -> dict[str, np.ndarray]:
     """The arrays of ``trajectory.npz`` (see README) from a record dict and its metrics."""
     pts = rec["points"]
     names = rollout.POINTS
@@ -42,7 +41,7 @@ def trajectory_arrays(cfg: WalkerConfig, w: model.Walker, rec: dict, m: dict, re
         "hat_top": P("hat_top"), "hip": P("hip"), "knee": leg("knee"), "ankle": leg("ankle"),
         "heel": leg("heel"), "toe": leg("toe"),
     }
-    out.update(analysis.event_times(m, w.dt, t_offset_steps))
+    out.update(analysis.event_times(m, w.dt))
     return out
 
 
@@ -63,12 +62,12 @@ def walk(cfg: WalkerConfig, reset: str = "none", seconds: float = 10.0, fixed_tr
     prog = rollout.Progress(total_s=total, label=f"walk reset={reset}") if progress else None
     s, snap, rec = rollout.run(w, p, s, total, cfg.sim.record_interval_s, progress=prog,
                                hat_length=cfg.body.hat_length_m)
+    # Metrics of the counted part (after settling); steps stay absolute, as the event steps are.
     counted = {k: v[rec["step"] >= settle_steps] for k, v in rec.items()} if settle_steps else rec
     if counted["step"].size == 0:  # fell while settling
         counted = {k: v[-1:] for k, v in rec.items()}
-    counted = dict(counted, step=counted["step"] - settle_steps)
-    m = analysis.gait_metrics(cfg, w, counted, reset, t_offset_steps=settle_steps)
-    m["seconds"] = max(0.0, float(counted["step"][-1] * w.dt))
+    m = analysis.gait_metrics(cfg, w, counted, reset)
+    m["seconds"] = max(0.0, float((counted["step"][-1] - settle_steps) * w.dt))
     m["settle_s"] = settle
     m["fell_while_settling"] = bool(int(s.outcome) != model.Outcome.WALKING and int(s.outcome_step) <= settle_steps)
     m["fall_time_s"] = (float(int(s.outcome_step) * w.dt) if int(s.outcome) != model.Outcome.WALKING else None)
@@ -80,9 +79,7 @@ def walk(cfg: WalkerConfig, reset: str = "none", seconds: float = 10.0, fixed_tr
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        m_full = dict(m, events={k: np.asarray(v) + settle_steps for k, v in events.items()})
-        full = dict(rec)
-        np.savez_compressed(out / "trajectory.npz", **trajectory_arrays(cfg, w, full, m_full, reset))
+        np.savez_compressed(out / "trajectory.npz", **trajectory_arrays(cfg, w, rec, dict(m, events=events), reset))
         snap_np = jax.device_get(snap)
         np.savez(out / "steady_state.npz", t=np.asarray(int(snap_np.step) * w.dt), reset=np.asarray(reset),
                  fixed_trunk=np.asarray(fixed_trunk),

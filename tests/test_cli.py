@@ -77,3 +77,23 @@ def test_bad_arguments_exit_2_naming_the_field(tmp_path, args, field):
     r = _cli("walk", "--seconds", "0.1", "--out", str(tmp_path / "x"), *args, cwd=tmp_path)
     assert r.returncode == 2
     assert field in r.stderr
+
+
+def test_reset_mode_walk_counts_after_settling_and_measures_speed_from_the_trajectory(tmp_path):
+    """With a reset mode, the counted seconds start after settling, and the speed is the hip's own
+    displacement over the steady window (regression: window and events in the same time base)."""
+    out = tmp_path / "both"
+    r = _cli("walk", "--config", str(ROOT / "configs" / "default.toml"), "--reset", "both", "--seconds", "3",
+             "--set", "walk.settle_s=2.0", "--set", "walk.steady_cycles=2", "--out", str(out), "--quiet",
+             "--no-figures", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    z = np.load(out / "trajectory.npz")
+    assert m["reset"] == "both" and m["settle_s"] == 2.0
+    assert m["seconds"] == pytest.approx(z["t"][-1] - 2.0, abs=1e-9)
+    t0, t1 = m["steady_window_s"]
+    assert t0 >= 2.0 - 1e-9 and t1 <= z["t"][-1] + 1e-9
+    x = z["hip"][:, 0]
+    speed = (np.interp(t1, z["t"], x) - np.interp(t0, z["t"], x)) / (t1 - t0)
+    assert m["speed_m_s"] == pytest.approx(speed, rel=1e-6)
+    assert all(t0 - 1e-9 <= t <= t1 + 1e-9 for t in z["right_hc_t"] if t0 <= t <= t1)
