@@ -98,8 +98,11 @@ def _rms(a, b) -> float:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
-def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str) -> dict:
-    """All metrics of ``metrics.json`` for one recorded run (see module docstring); steps are absolute."""
+def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, start_step: int = 0) -> dict:
+    """All metrics of ``metrics.json`` for one recorded run (see module docstring); steps are absolute.
+
+    Events before ``start_step`` (e.g. while settling before a reset mode was switched on) are ignored.
+    """
     dt = w.dt
     bw = cfg.body.mass_kg * cfg.body.gravity_m_s2
     outcome = int(rec["outcome"][-1])
@@ -124,9 +127,12 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str) -> d
     hc, to = heel_contacts(td, lo, dt)
     ltd, llo = events(rec, 1)
     lhc, lto = heel_contacts(ltd, llo, dt)
+    keep = lambda a: a[a >= start_step]
+    td, ltd, hc, lhc = keep(td), keep(ltd), keep(hc), keep(lhc)
+    to, lto = to[-max(hc.size - 1, 0):] if hc.size > 1 else to[:0], lto[-max(lhc.size - 1, 0):] if lhc.size > 1 else lto[:0]
     m["events"] = {"right_hc_steps": hc, "right_to_steps": to, "left_hc_steps": lhc, "left_to_steps": lto}
     if w.fixed_trunk or hc.size < 2:
-        bounds_all = phase_wraps(rec, 0)
+        bounds_all = keep(phase_wraps(rec, 0))
         m["cycle_source"] = "oscillator phase" if (w.fixed_trunk or hc.size < 2) else "heel contact"
     else:
         bounds_all = hc

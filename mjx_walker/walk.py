@@ -66,7 +66,7 @@ def walk(cfg: WalkerConfig, reset: str = "none", seconds: float = 10.0, fixed_tr
     counted = {k: v[rec["step"] >= settle_steps] for k, v in rec.items()} if settle_steps else rec
     if counted["step"].size == 0:  # fell while settling
         counted = {k: v[-1:] for k, v in rec.items()}
-    m = analysis.gait_metrics(cfg, w, counted, reset)
+    m = analysis.gait_metrics(cfg, w, counted, reset, start_step=settle_steps)
     m["seconds"] = max(0.0, float((counted["step"][-1] - settle_steps) * w.dt))
     m["settle_s"] = settle
     m["fell_while_settling"] = bool(int(s.outcome) != model.Outcome.WALKING and int(s.outcome_step) <= settle_steps)

@@ -95,5 +95,6 @@ def test_reset_mode_walk_counts_after_settling_and_measures_speed_from_the_traje
     assert t0 >= 2.0 - 1e-9 and t1 <= z["t"][-1] + 1e-9
     x = z["hip"][:, 0]
     speed = (np.interp(t1, z["t"], x) - np.interp(t0, z["t"], x)) / (t1 - t0)
-    assert m["speed_m_s"] == pytest.approx(speed, rel=1e-6)
+    # (the stick points are the kinematics at the start of each recorded step, qpos at its end: 1e-3)
+    assert m["speed_m_s"] == pytest.approx(speed, rel=1e-3)
     assert all(t0 - 1e-9 <= t <= t1 + 1e-9 for t in z["right_hc_t"] if t0 <= t <= t1)
