@@ -133,8 +133,15 @@ def load_spec(path: str | Path) -> CalibSpec:
             raise ConfigError(f"objective.tolerances.{t} = {tols[t]}: must be > 0")
     params = []
     base_dict = config_mod.load_dict(base)
+    for k in obj:
+        if k not in ("w_survive", "cap", "targets", "tolerances"):
+            raise ConfigError(f"unknown key 'objective.{k}'; allowed: w_survive, cap, targets, tolerances")
     for i, p in enumerate(d.get("param", [])):
         where = f"param[{i}]."
+        for k in p:
+            if k not in ("name", "key", "keys", "kind", "lo", "hi"):
+                near = difflib.get_close_matches(k, ("name", "key", "keys", "kind", "lo", "hi"), n=1)
+                raise ConfigError(f"unknown key '{where}{k}'{'; did you mean ' + repr(near[0]) + '?' if near else ''}")
         kind = _need(p, "kind", where, str)
         if kind not in ("set", "scale", "scale_pair"):
             raise ConfigError(f"{where}kind = {kind!r}: must be 'set', 'scale' or 'scale_pair'")
@@ -431,15 +438,20 @@ def plot_history_file(history_csv: str | Path, png: str | Path) -> None:
     _plot_history(hist, Path(png))
 
 
+def _protocol_spec(cfgs: list, seconds: float, settle_s: float, record_last_s: float) -> CalibSpec:
+    """A spec for plain evaluations (no search): the ``walk`` protocol of settle + counted seconds."""
+    return CalibSpec(base_config=Path("."), seed=0, population=len(cfgs), sigma0=0.1, max_generations=1,
+                     settle_s=settle_s, horizons_s=(seconds,), modes_from_horizon_s=0.0,
+                     record_last_s=record_last_s, record_interval_s=cfgs[0].sim.record_interval_s,
+                     overrides={}, targets={}, tolerances={}, w_survive=0.0, cap=0.0, params=())
+
+
 def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_path: str | Path | None = None,
                 log=None) -> list[dict]:
     """All four reset modes of each config in one batched rollout (the ``walk`` protocol: settle without
     reset for ``settle_s``, switch the mode on, count ``seconds``); per-mode survival and gait metrics."""
     cfgs = [config_mod.load_config(p) for p in config_paths]
-    spec = CalibSpec(base_config=Path(config_paths[0]), seed=0, population=len(cfgs), sigma0=0.1, max_generations=1,
-                     settle_s=settle_s, horizons_s=(seconds,), modes_from_horizon_s=0.0,
-                     record_last_s=min(seconds, 20.0), record_interval_s=cfgs[0].sim.record_interval_s,
-                     overrides={}, targets={}, tolerances={}, w_survive=0.0, cap=0.0, params=())
+    spec = _protocol_spec(cfgs, seconds, settle_s, record_last_s=min(seconds, 20.0))
     results, info = evaluate(spec, cfgs, seconds, RESET_MODES, log=log, all_metrics=True, settle_s=settle_s)
     out = [{"config": str(p), "seconds_counted": seconds, "settle_s": settle_s, "device": str(jax.devices()[0]),
             "dtype": str(jnp.zeros(()).dtype), "survived_s": {m: r["t_survived"][m] - settle_s for m in RESET_MODES},
@@ -486,10 +498,7 @@ def ablation(base_path: str | Path, calibrated_path: str | Path, seconds: float,
             config_mod.set_dotted(d, k, fb[k])
         cfgs.append(config_mod.config_from_dict(d))
         names.append(name)
-    spec = CalibSpec(base_config=Path(base_path), seed=0, population=len(cfgs), sigma0=0.1, max_generations=1,
-                     settle_s=settle_s, horizons_s=(seconds,), modes_from_horizon_s=0.0,
-                     record_last_s=min(seconds, 10.0), record_interval_s=cfgs[0].sim.record_interval_s,
-                     overrides={}, targets={}, tolerances={}, w_survive=0.0, cap=0.0, params=())
+    spec = _protocol_spec(cfgs, seconds, settle_s, record_last_s=min(seconds, 10.0))
     results, _ = evaluate(spec, cfgs, seconds, RESET_MODES, log=log, settle_s=settle_s)
     rows = []
     for name, (label, keys), r in zip(names, variants, results):

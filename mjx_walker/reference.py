@@ -77,18 +77,6 @@ def fourier_fit(phase: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
     return coef
 
 
-def fourier_eval(coef, phi, xp=np):
-    """Evaluate a fit and its phase derivative at phase ``phi`` (any shape). Returns (y, dy/dphi)."""
-    n = (coef.shape[0] - 1) // 2
-    k = xp.arange(1, n + 1, dtype=coef.dtype)
-    kp = phi[..., None] * k
-    c, s = xp.cos(kp), xp.sin(kp)
-    a, b = coef[1:n + 1], coef[n + 1:]
-    y = coef[0] + xp.einsum("...k,kj->...j", c, a) + xp.einsum("...k,kj->...j", s, b)
-    dy = xp.einsum("...k,kj->...j", -s * k, a) + xp.einsum("...k,kj->...j", c * k, b)
-    return y, dy
-
-
 @dataclasses.dataclass(frozen=True)
 class ReferenceCurves:
     """Fourier coefficients (2n+1, 3) and the per-joint transform of ReferenceConfig (arrays (3,))."""

@@ -1,0 +1,104 @@
+"""The calibration search: spec validation, the gain-preserving parameterisation, the objective's
+ordering, and an end-to-end tiny search that resumes without losing finished generations."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_walker import calibrate, config, muscles
+from mjx_walker.config import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+CALIB = ROOT / "configs" / "calibrate.toml"
+
+
+@pytest.mark.parametrize("path", [CALIB, ROOT / "configs" / "calibrate_refine.toml",
+                                  *sorted((ROOT / "configs" / "calibration").glob("stage*_calibrate.toml"))])
+def test_shipped_calibration_specs_load(path):
+    spec = calibrate.load_spec(path)
+    assert spec.params and spec.base_config.is_file()
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "c.toml"
+    p.write_text(CALIB.read_text().replace('base_config = "substitute_gains.toml"',
+                                           f'base_config = "{ROOT / "configs" / "substitute_gains.toml"}"') + text)
+    return p
+
+
+def test_spec_errors_name_the_field(tmp_path):
+    with pytest.raises(ConfigError, match="unknown key 'param\\[21\\].populaton'"):
+        calibrate.load_spec(_write(tmp_path, "\npopulaton = 3\n"))  # lands in the last [[param]] table
+    top = CALIB.read_text().replace("seed = 1", "seed = 1\npopulaton = 3", 1).replace(
+        '"substitute_gains.toml"', f'"{ROOT / "configs" / "substitute_gains.toml"}"')
+    (tmp_path / "t.toml").write_text(top)
+    with pytest.raises(ConfigError, match="unknown key 'populaton'"):
+        calibrate.load_spec(tmp_path / "t.toml")
+    bad = CALIB.read_text().replace("population = 512", "population = 2")
+    (tmp_path / "b.toml").write_text(bad.replace('"substitute_gains.toml"', f'"{ROOT / "configs" / "substitute_gains.toml"}"'))
+    with pytest.raises(ConfigError, match="population = 2: allowed range"):
+        calibrate.load_spec(tmp_path / "b.toml")
+    p = _write(tmp_path, '\n[[param]]\nkey = "muscles.SO.f_maxN"\nkind = "scale"\nlo = 0.5\nhi = 2.0\n')
+    with pytest.raises(ConfigError, match="f_maxN"):
+        calibrate.load_spec(p)
+    q = CALIB.read_text().replace("speed_m_s = 1.42", "sped_m_s = 1.42").replace(
+        '"substitute_gains.toml"', f'"{ROOT / "configs" / "substitute_gains.toml"}"')
+    (tmp_path / "q.toml").write_text(q)
+    with pytest.raises(ConfigError, match="did you mean 'speed_m_s'"):
+        calibrate.load_spec(tmp_path / "q.toml")
+
+
+def test_every_candidate_keeps_the_ankle_gain_statement():
+    """scale_pair moves F-bar and L-bar together: random candidates keep the four Sec. 3.2 gains exactly."""
+    spec = calibrate.load_spec(CALIB)
+    base = config.load_dict(spec.base_config)
+    g0 = muscles.ankle_gains(config.config_from_dict(base))
+    rng = np.random.default_rng(0)
+    so = []
+    for _ in range(5):
+        cfg = config.config_from_dict(calibrate.candidate_dict(spec, base, rng.uniform(0, 1, len(spec.params))))
+        g = muscles.ankle_gains(cfg)
+        for k in g0:
+            assert g[k] == pytest.approx(g0[k], rel=1e-12)
+        so.append(cfg.muscle("SO").f_max_N * cfg.muscle("SO").arm_ankle_m)
+    assert np.ptp(so) > 1.0  # while the plantarflexor torque capacity does change
+
+
+def test_objective_ranks_survival_first():
+    spec = calibrate.load_spec(CALIB)
+    good = {"speed_m_s": 1.42, "cycle_s": 1.0, "duty_factor": 0.59, "rms_deg": {"hip": 1, "knee": 1, "ankle": 1},
+            "grf_peaks_bw": {"first": 1.1, "second": 1.1}, "grf_x_peak_bw": 0.2, "grf_rms_bw": {"vertical": 0.05},
+            "touchdowns_per_stride": 1.0, "left_touchdowns_per_stride": 1.0}
+    res = lambda t, m: {"t_survived": {"none": t}, "total_s": 10.0, "metrics": m}
+    j_full, j_fell, j_bad = (calibrate.objective(spec, res(10.0, good), ("none",)),
+                             calibrate.objective(spec, res(5.0, good), ("none",)),
+                             calibrate.objective(spec, res(10.0, dict(good, speed_m_s=0.5)), ("none",)))
+    assert j_full < j_bad < j_fell
+    assert calibrate.objective(spec, res(10.0, None), ("none",)) > j_full  # unmeasurable gait: capped terms
+
+
+def test_tiny_search_runs_and_resumes(tmp_path):
+    """Two generations in two calls (the second resumes): history keeps generation 1 as written."""
+    text = (CALIB.read_text()
+            .replace('base_config = "substitute_gains.toml"', f'base_config = "{ROOT / "configs" / "substitute_gains.toml"}"')
+            .replace("population = 512", "population = 4").replace("max_generations = 60", "max_generations = 1")
+            .replace("horizons_s = [3.0, 6.0, 12.0, 20.0, 30.0, 60.0]", "horizons_s = [0.3, 0.6]")
+            .replace("settle_s = 5.0", "settle_s = 0.1").replace("record_last_s = 10.0", "record_last_s = 1.0"))
+    p = tmp_path / "tiny.toml"
+    p.write_text(text)
+    out = tmp_path / "run"
+    calibrate.calibrate(p, out, log=lambda m: None)
+    rows1 = list(csv.DictReader(open(out / "history.csv")))
+    assert len(rows1) == 1 and (out / "best.toml").is_file() and (out / "state.pkl").is_file()
+    with pytest.raises(ConfigError, match="--resume"):
+        calibrate.calibrate(p, out, log=lambda m: None)
+    p.write_text(text.replace("max_generations = 1", "max_generations = 2"))
+    calibrate.calibrate(p, out, resume=True, log=lambda m: None)
+    rows2 = list(csv.DictReader(open(out / "history.csv")))
+    assert len(rows2) == 2 and rows2[0] == rows1[0]
+    best = config.load_config(out / "best.toml")  # a full walker config that `walk --config` takes
+    assert best.outcome.stall_window_s == 0.0  # the search-only stall rule is not carried into it
