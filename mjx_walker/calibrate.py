@@ -427,15 +427,8 @@ def _write_outputs(out: Path, st: dict, spec: CalibSpec) -> None:
                                               indent=2) + "\n")
     try:
         _plot_history(hist, out / "convergence.png")
-    except ImportError:  # a GPU image without matplotlib: plot later with plot_history_file
+    except ImportError:  # an image without matplotlib: history.csv still holds every number
         pass
-
-
-def plot_history_file(history_csv: str | Path, png: str | Path) -> None:
-    """Draw ``convergence.png`` from a ``history.csv`` (plots read results files only)."""
-    with open(history_csv) as fh:
-        hist = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
-    _plot_history(hist, Path(png))
 
 
 def _protocol_spec(cfgs: list, seconds: float, settle_s: float, record_last_s: float) -> CalibSpec:

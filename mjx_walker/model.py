@@ -394,12 +394,3 @@ def with_reset(p: WalkerParams, reset: str | int, start_step: int) -> WalkerPara
     """Same case with a reset mode switched on from ``start_step``."""
     code = reset_mode_code(reset) if isinstance(reset, str) else int(reset)
     return p.replace(reset_mode=jnp.asarray(code, jnp.int32), reset_start=jnp.asarray(start_step, jnp.int32))
-
-
-def restart_from(s: State) -> State:
-    """A steady state taken as a new initial state: step count and event bookkeeping zeroed."""
-    i32 = lambda v: jnp.asarray(v, jnp.int32)
-    return s.replace(step=i32(0) * s.step, outcome_step=jnp.full_like(s.outcome_step, -1),
-                     n_touchdown=jnp.zeros_like(s.n_touchdown), n_liftoff=jnp.zeros_like(s.n_liftoff),
-                     last_touchdown=jnp.full_like(s.last_touchdown, -1),
-                     last_liftoff=jnp.full_like(s.last_liftoff, -1))

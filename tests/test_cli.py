@@ -98,3 +98,31 @@ def test_reset_mode_walk_counts_after_settling_and_measures_speed_from_the_traje
     # (the stick points are the kinematics at the start of each recorded step, qpos at its end: 1e-3)
     assert m["speed_m_s"] == pytest.approx(speed, rel=1e-3)
     assert all(t0 - 1e-9 <= t <= t1 + 1e-9 for t in z["right_hc_t"] if t0 <= t <= t1)
+
+
+def test_run_restarted_from_steady_state_reproduces_the_original(short_walk):
+    """steady_state.npz is a complete restart point: continuing from it reproduces the original run."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_walker import config, model, rollout
+    from mjx_walker.walk import load_snapshot
+
+    cfg = config.load_config(short_walk / "config.toml")
+    w = model.make_walker(cfg)
+    p = model.params_from_config(cfg)
+    snap = load_snapshot(short_walk / "steady_state.npz")
+    s = rollout.state_from_snapshot(w, p, jax.tree_util.tree_map(jnp.asarray, snap))
+    z = np.load(short_walk / "trajectory.npz")
+    t0 = float(np.load(short_walk / "steady_state.npz")["t"])
+    remaining = z["t"][-1] - t0
+    if remaining < 0.06:
+        pytest.skip("the snapshot is at the end of the short run")
+    every = int(round(float(z["t"][1] - z["t"][0]) / w.dt))
+    n = 10 * every - int(snap.step) % every  # land on a recorded sample
+
+    f = jax.jit(lambda p, s: jax.lax.fori_loop(0, n, lambda i, s: model.step(w, p, s), s))
+    s = f(p, s)
+    i = int(np.argmin(np.abs(z["t"] - (t0 + n * w.dt))))
+    assert abs(z["t"][i] - (t0 + n * w.dt)) < 1e-9
+    np.testing.assert_allclose(np.asarray(s.data.qpos), z["qpos"][i], atol=1e-9)
