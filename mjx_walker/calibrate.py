@@ -122,11 +122,13 @@ def load_spec(path: str | Path) -> CalibSpec:
     obj = d.get("objective", {})
     targets = obj.get("targets", {})
     tols = obj.get("tolerances", {})
-    for t in set(targets) | set(tols):
+    terms = list(targets) + [t for t in tols if t not in targets]
+    for t in terms:  # unknown names first: a typo is reported as a typo, not as a missing pair
         if t not in OBJECTIVE_TERMS:
             near = difflib.get_close_matches(t, OBJECTIVE_TERMS, n=1)
             raise ConfigError(f"objective term '{t}' unknown{'; did you mean ' + repr(near[0]) + '?' if near else ''}"
                               f" (known: {', '.join(OBJECTIVE_TERMS)})")
+    for t in terms:
         if t not in targets or t not in tols:
             raise ConfigError(f"objective term '{t}': objective.targets and objective.tolerances must both give it")
         if not tols[t] > 0:
