@@ -234,14 +234,16 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     n_chunks = int(math.ceil(round(total / dt) / chunk_steps))
     rec_from = max(0, n_chunks - int(math.ceil(spec.record_last_s / (chunk_steps * dt))))
     n_modes = len(modes)
-    none_idx = (np.arange(len(plist)) if all_metrics
-                else np.arange(len(cfgs)) * n_modes + modes.index("none"))
+    rec_idx = (np.arange(len(plist)) if all_metrics  # the cases whose records come back to the host
+               else np.arange(len(cfgs)) * n_modes + modes.index("none"))
     recs = []
     t0 = time.perf_counter()
+    chunks_run = 0
     for k in range(n_chunks):
         s, snap, rec = fn(p, s, snap)
+        chunks_run += 1
         if k >= rec_from:
-            recs.append(jax.device_get(jax.tree_util.tree_map(lambda a: a[none_idx], rec)))
+            recs.append(jax.device_get(jax.tree_util.tree_map(lambda a: a[rec_idx], rec)))
         if log is not None and (k + 1) % 10 == 0:
             done = int(jnp.sum(s.outcome != model.Outcome.WALKING))
             wall = time.perf_counter() - t0
@@ -252,7 +254,7 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     sim_wall = time.perf_counter() - t0
     outcome = np.asarray(s.outcome).reshape(len(cfgs), n_modes)
     ostep = np.asarray(s.outcome_step).reshape(len(cfgs), n_modes)
-    end_step = n_chunks * chunk_steps
+    end_step = chunks_run * chunk_steps
     # Survival is counted from t = 0 (settling included), so a candidate that falls while settling
     # still ranks by how long it walked.
     t_surv = np.where(outcome == model.Outcome.WALKING, total, np.clip(ostep * dt, 0.0, total))
@@ -261,7 +263,7 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
     def metrics_of(row, cfg, mode):
         if records is None:
             return None
-        m = analysis.gait_metrics(cfg, w, {k: v[row] for k, v in records.items()}, mode)
+        m = analysis.gait_metrics(cfg, w, {k: v[row] for k, v in records.items()}, mode, start_step=settle_steps)
         m.pop("events", None)
         return m
 
