@@ -123,13 +123,14 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, star
     rc = reference.reference_curves(cfg.reference)
     th_star, _ = reference.desired_angles(rc.coef, rc.offset, rc.scale, rc.shift_rad, rec["phi"])
 
+    keep = lambda a: a[a >= start_step]
+    # Touchdowns count from start_step; earlier lift-offs still tell how long the foot was in the air.
     td, lo = events(rec, 0)
+    td = keep(td)
     hc, to = heel_contacts(td, lo, dt)
     ltd, llo = events(rec, 1)
+    ltd = keep(ltd)
     lhc, lto = heel_contacts(ltd, llo, dt)
-    keep = lambda a: a[a >= start_step]
-    td, ltd, hc, lhc = keep(td), keep(ltd), keep(hc), keep(lhc)
-    to, lto = to[-max(hc.size - 1, 0):] if hc.size > 1 else to[:0], lto[-max(lhc.size - 1, 0):] if lhc.size > 1 else lto[:0]
     m["events"] = {"right_hc_steps": hc, "right_to_steps": to, "left_hc_steps": lhc, "left_to_steps": lto}
     if w.fixed_trunk or hc.size < 2:
         bounds_all = keep(phase_wraps(rec, 0))

@@ -154,6 +154,16 @@ def index(mj: mujoco.MjModel) -> Index:
     )
 
 
+MODEL_SECTIONS = ("body", "joints", "sim")
+"""Config sections that define the compiled MuJoCo model's dynamics (the ground values in the MJCF
+only place a visual box). Cases that share these sections share one compiled model."""
+
+
+def model_key(cfg: WalkerConfig) -> tuple:
+    """What two configs must share to run on one compiled walker."""
+    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS)
+
+
 def build(cfg: WalkerConfig, fixed_trunk: bool = False) -> tuple[mujoco.MjModel, Index]:
     """Compile the MJCF into a MuJoCo model and its static index."""
     mj = mujoco.MjModel.from_xml_string(mjcf(cfg, fixed_trunk))

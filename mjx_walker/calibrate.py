@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import analysis, config as config_mod, model, rollout
+from . import analysis, body, config as config_mod, model, rollout
 from .analysis import jsonable
 from .config import RESET_MODES, ConfigError
 
@@ -151,8 +151,11 @@ def load_spec(path: str | Path) -> CalibSpec:
         if not lo < hi or (kind != "set" and lo <= 0):
             raise ConfigError(f"{where}lo, hi = {lo}, {hi}: need lo < hi (and lo > 0 for scales)")
         keys = tuple(p["keys"]) if "keys" in p else (_need(p, "key", where, str),)
-        for k in keys:  # every key must exist in the base config
-            config_mod.set_dotted(copy.deepcopy(base_dict), k, 0.0)
+        for k in keys:  # every key must exist in the base config, outside the compiled model
+            config_mod.get_dotted(base_dict, k)
+            if k.split(".")[0] in body.MODEL_SECTIONS:
+                raise ConfigError(f"{where}key '{k}': [{k.split('.')[0]}] defines the compiled model and cannot be "
+                                  f"searched (searchable: every section but {', '.join(body.MODEL_SECTIONS)})")
         params.append(SearchParam(name=p.get("name", keys[0]), keys=keys, kind=kind, lo=lo, hi=hi))
     if not params:
         raise ConfigError(f"{path}: no [[param]] to search")
@@ -181,10 +184,7 @@ def candidate_dict(spec: CalibSpec, base: dict, u: np.ndarray) -> dict:
             if prm.kind == "set":
                 config_mod.set_dotted(d, k, v)
             else:
-                node = d
-                for part in k.split(".")[:-1]:
-                    node = node[part]
-                node[k.split(".")[-1]] = float(node[k.split(".")[-1]]) * v
+                config_mod.set_dotted(d, k, float(config_mod.get_dotted(d, k)) * v)
     return d
 
 
@@ -193,10 +193,7 @@ def x0_of(spec: CalibSpec, base: dict) -> np.ndarray:
     x = []
     for prm in spec.params:
         if prm.kind == "set":
-            node = base
-            for part in prm.keys[0].split("."):
-                node = node[part]
-            v = float(node)
+            v = float(config_mod.get_dotted(base, prm.keys[0]))
         else:
             v = 1.0
         x.append(min(0.95, max(0.05, prm.unit(min(max(v, prm.lo), prm.hi)))))
@@ -207,13 +204,41 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *trees)
 
 
+@dataclasses.dataclass(frozen=True)
+class Compiled:
+    """The batched walker functions for one compiled model and record shape (build once, reuse)."""
+
+    walker: model.Walker
+    key: tuple
+    n_rec: int
+    every: int
+    init: object
+    chunk: object
+
+
+def compile_batch(cfg, record_interval_s: float) -> Compiled:
+    """Jitted batched ``init_state`` and 1-s rollout chunk for every config sharing ``cfg``'s model."""
+    w = model.make_walker(cfg)
+    every = max(1, int(round(record_interval_s / w.dt)))
+    n_rec = max(1, int(round(1.0 / (every * w.dt))))
+    return Compiled(walker=w, key=body.model_key(cfg), n_rec=n_rec, every=every,
+                    init=jax.jit(jax.vmap(lambda q: model.init_state(w, q))),
+                    chunk=rollout.make_chunk(w, n_rec, every, batched=True, lean=True))
+
+
 def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ...], log=None,
-             all_metrics: bool = False, settle_s: float | None = None):
+             all_metrics: bool = False, settle_s: float | None = None, compiled: Compiled | None = None):
     """Run every candidate config in every mode for settle + horizon; returns per-candidate results.
 
     Gait metrics are computed for the 'none' case of each candidate (``all_metrics``: every mode's).
+    ``compiled`` (from :func:`compile_batch`) is reused across calls; all configs must share its model.
     """
-    w = model.make_walker(cfgs[0])
+    compiled = compiled or compile_batch(cfgs[0], spec.record_interval_s)
+    for i, c in enumerate(cfgs):
+        if body.model_key(c) != compiled.key:
+            raise ConfigError(f"config {i} differs from the compiled model in [{'], ['.join(body.MODEL_SECTIONS)}]: "
+                              "cases of one batch must share the body, joints and sim sections")
+    w, n_rec, every, init, fn = compiled.walker, compiled.n_rec, compiled.every, compiled.init, compiled.chunk
     dt = w.dt
     # Settling (no reset) precedes the counted horizon only when reset modes are evaluated.
     if settle_s is None:
@@ -224,9 +249,6 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
         for mode in modes:
             plist.append(model.params_from_config(c, reset=mode, reset_start_s=settle_s, xp=np))
     p = _stack(plist)
-    every = max(1, int(round(spec.record_interval_s / dt)))
-    n_rec = max(1, int(round(1.0 / (every * dt))))
-    init, fn = _compiled(w, n_rec, every)
     s = init(p)
     snap = jax.vmap(rollout.Snapshot.of)(s)
     chunk_steps = n_rec * every
@@ -277,20 +299,6 @@ def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ..
         results.append(res)
     info = {"cases": len(plist), "sim_wall_s": sim_wall, "sim_s_per_wall_s": end_step * dt * len(plist) / sim_wall}
     return results, info
-
-
-_CHUNK_CACHE: dict = {}
-
-
-def _compiled(w, n_rec, every):
-    # The searched parameters are all WalkerParams leaves, so the MJCF (and hence the compiled
-    # functions) are the same for every candidate: build them once per chunk shape.
-    key = (w.mj_model.nq, w.dt, n_rec, every)
-    if key not in _CHUNK_CACHE:
-        _CHUNK_CACHE.clear()
-        _CHUNK_CACHE[key] = (jax.jit(jax.vmap(lambda q: model.init_state(w, q))),
-                             rollout.make_chunk(w, n_rec, every, batched=True, lean=True))
-    return _CHUNK_CACHE[key]
 
 
 def gait_terms(m: dict | None) -> dict[str, float]:
@@ -368,6 +376,7 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
                                        "verbose": -9})
         st = {"es": es, "generation": 0, "stage": 0, "best": None, "history": [], "wall_s": 0.0}
     t_start = time.perf_counter() - st["wall_s"]
+    compiled = None
     while st["generation"] < spec.max_generations:
         es = st["es"]
         horizon = spec.horizons_s[st["stage"]]
@@ -375,7 +384,9 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
         X = es.ask()
         dicts = [candidate_dict(spec, base, x) for x in X]
         cfgs = [config_mod.config_from_dict(d) for d in dicts]
-        results, info = evaluate(spec, cfgs, horizon, modes, log=log)
+        if compiled is None:  # search keys never touch the model sections: one compile serves all
+            compiled = compile_batch(cfgs[0], spec.record_interval_s)
+        results, info = evaluate(spec, cfgs, horizon, modes, log=log, compiled=compiled)
         J = [objective(spec, r, modes) for r in results]
         es.tell(X, J)
         ib = int(np.argmin(J))
@@ -410,10 +421,7 @@ def walk_config(spec: CalibSpec, cand: dict) -> dict:
     d = copy.deepcopy(cand)
     base = config_mod.load_dict(spec.base_config)
     for k in spec.overrides:
-        node = base
-        for part in k.split("."):
-            node = node[part]
-        config_mod.set_dotted(d, k, node)
+        config_mod.set_dotted(d, k, config_mod.get_dotted(base, k))
     return d
 
 

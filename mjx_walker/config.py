@@ -301,6 +301,16 @@ def set_dotted(data: dict, key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+def get_dotted(data: Mapping, key: str) -> Any:
+    """``data['a']['b']['c']`` for ``key = 'a.b.c'``; a missing path is a ConfigError naming it."""
+    node: Any = data
+    for i, part in enumerate(key.split(".")):
+        if not isinstance(node, Mapping) or part not in node:
+            raise ConfigError(f"unknown key '{'.'.join(key.split('.')[:i + 1])}'")
+        node = node[part]
+    return node
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse ``a.b=value`` (value as a TOML value, or a bare string)."""
     if "=" not in text:

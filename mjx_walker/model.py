@@ -54,12 +54,13 @@ def reset_mode_code(name: str) -> int:
     return RESET_MODES.index(name)
 
 
-def _pytree(cls):
+def pytree_dataclass(cls):
+    """Register a dataclass as a JAX pytree with every field a data leaf."""
     fields = [f.name for f in dataclasses.fields(cls)]
     return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class WalkerParams:
     """Numeric parameters of one case (all arrays; batch any leaf to sweep it).
@@ -132,7 +133,7 @@ class WalkerParams:
         return dataclasses.replace(self, **kw)
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class State:
     """Dynamic state of one case.
@@ -185,6 +186,8 @@ class Walker:
     """(2, nv) 1 where a dof moves the foot (its ancestors), for point Jacobians."""
     template: Any
     """An MJX Data at qpos0, the base for ``init_state``."""
+    hat_length: float
+    """HAT length (m), for the stick-figure points of recordings."""
 
     def __hash__(self) -> int:
         return id(self)
@@ -202,7 +205,7 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
             b = int(mj.body_parentid[b])
         mask[f] = [1.0 if int(mj.dof_bodyid[v]) in anc else 0.0 for v in range(mj.nv)]
     return Walker(mj_model=mj, mjx_model=m, index=idx, dt=float(mj.opt.timestep), fixed_trunk=fixed_trunk,
-                  foot_dof_mask=mask, template=mjx.make_data(m))
+                  foot_dof_mask=mask, template=mjx.make_data(m), hat_length=cfg.body.hat_length_m)
 
 
 def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: float = 0.0,

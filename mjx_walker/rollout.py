@@ -21,15 +21,10 @@ from mujoco import mjx
 
 from . import model
 from .contact import MIN_SWING_S
-from .model import State, Walker, WalkerParams
+from .model import State, Walker, WalkerParams, pytree_dataclass
 
 
-def _pytree(cls):
-    return jax.tree_util.register_dataclass(cls, data_fields=[f.name for f in dataclasses.fields(cls)],
-                                            meta_fields=[])
-
-
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Snapshot:
     """The dynamic state without derived quantities (enough to restart a run exactly)."""
@@ -60,7 +55,7 @@ def state_from_snapshot(w: Walker, p: WalkerParams, snap: Snapshot) -> State:
                      stall_x=jnp.asarray(x, s.stall_x.dtype))
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Record:
     """One trajectory sample (leading axis: samples). Units as in :class:`mjx_walker.model.State`.
@@ -92,11 +87,11 @@ class Record:
 POINTS = ("hat_top", "hip", "knee_r", "ankle_r", "heel_r", "toe_r", "knee_l", "ankle_l", "heel_l", "toe_l")
 
 
-def _points(w: Walker, p: WalkerParams, s: State, hat_length: float):
+def _points(w: Walker, p: WalkerParams, s: State):
     d = s.data
     idx = w.index
     hip = d.xpos[idx.hat_body]
-    top = hip + d.xmat[idx.hat_body] @ jnp.array([0.0, 0.0, hat_length], hip.dtype)
+    top = hip + d.xmat[idx.hat_body] @ jnp.array([0.0, 0.0, w.hat_length], hip.dtype)
     sole = model._sole_points_world(w, p, d)  # (2, 4, 3)
     out = [top, hip]
     for leg in range(2):
@@ -104,22 +99,21 @@ def _points(w: Walker, p: WalkerParams, s: State, hat_length: float):
     return jnp.stack(out)
 
 
-def _record(w: Walker, p: WalkerParams, s: State, hat_length: float, lean: bool = False) -> Record:
+def _record(w: Walker, p: WalkerParams, s: State, lean: bool = False) -> Record:
     empty = jnp.zeros((0,), s.grf.dtype)
     return Record(step=s.step, qpos=s.data.qpos, qvel=empty if lean else s.data.qvel, phi=s.phi,
                   phi_hat=s.phi_hat, grf=s.grf, act=empty if lean else s.act, in_contact=s.in_contact,
                   outcome=s.outcome, n_touchdown=s.n_touchdown, n_liftoff=s.n_liftoff,
                   last_touchdown=s.last_touchdown, last_liftoff=s.last_liftoff,
-                  points=empty if lean else _points(w, p, s, hat_length))
+                  points=empty if lean else _points(w, p, s))
 
 
-def make_chunk(w: Walker, n_records: int, record_every: int, hat_length: float = 0.45, batched: bool = False,
-               lean: bool = False):
+def make_chunk(w: Walker, n_records: int, record_every: int, batched: bool = False, lean: bool = False):
     """A jitted function ``(p, s, snap) -> (s, snap, records)`` running ``n_records * record_every`` steps.
 
     ``snap`` is updated to the state just after every right heel contact (a touchdown after at least
-    ``contact.MIN_SWING_S`` in the air; the snapshot holds the state at the step it was detected). With ``batched``, all arguments carry a leading
-    case axis. ``lean`` records drop qvel, activations and stick-figure points (for searches).
+    ``contact.MIN_SWING_S`` in the air; the snapshot holds the state at the step it was detected).
+    With ``batched``, all arguments carry a leading case axis. ``lean`` records drop qvel, activations and stick-figure points (for searches).
     """
 
     min_swing = int(round(MIN_SWING_S / w.dt))
@@ -135,7 +129,7 @@ def make_chunk(w: Walker, n_records: int, record_every: int, hat_length: float =
     def chunk(p, s, snap):
         def outer(carry, _):
             carry = jax.lax.fori_loop(0, record_every, lambda i, c: inner(p, c), carry)
-            return carry, _record(w, p, carry[0], hat_length, lean)
+            return carry, _record(w, p, carry[0], lean)
         (s, snap), rec = jax.lax.scan(outer, (s, snap), None, length=n_records)
         return s, snap, rec
 
@@ -163,7 +157,7 @@ class Progress:
 
 def run(w: Walker, p: WalkerParams, s: State, seconds: float, record_interval_s: float,
         chunk_s: float = 1.0, progress: Callable[[float], None] | None = None,
-        stop_when_done: bool = True, hat_length: float = 0.45):
+        stop_when_done: bool = True):
     """Run one case for ``seconds``; returns (final state, snapshot, records as numpy dict).
 
     Runs as jitted chunks of ``chunk_s``; stops early once the case has fallen or gone unstable
@@ -176,7 +170,7 @@ def run(w: Walker, p: WalkerParams, s: State, seconds: float, record_interval_s:
         n_chunks += 1
     n_rec = total_rec // n_chunks
     steps_per_chunk = n_rec * every
-    fn = make_chunk(w, n_rec, every, hat_length)
+    fn = make_chunk(w, n_rec, every)
     snap = Snapshot.of(s)
     recs = []
     for k in range(n_chunks):

@@ -60,8 +60,7 @@ def walk(cfg: WalkerConfig, reset: str = "none", seconds: float = 10.0, fixed_tr
     s = model.init_state(w, p)
     total = settle + seconds
     prog = rollout.Progress(total_s=total, label=f"walk reset={reset}") if progress else None
-    s, snap, rec = rollout.run(w, p, s, total, cfg.sim.record_interval_s, progress=prog,
-                               hat_length=cfg.body.hat_length_m)
+    s, snap, rec = rollout.run(w, p, s, total, cfg.sim.record_interval_s, progress=prog)
     # Metrics of the counted part (after settling); steps stay absolute, as the event steps are.
     counted = {k: v[rec["step"] >= settle_steps] for k, v in rec.items()} if settle_steps else rec
     if counted["step"].size == 0:  # fell while settling

@@ -102,3 +102,15 @@ def test_tiny_search_runs_and_resumes(tmp_path):
     assert len(rows2) == 2 and rows2[0] == rows1[0]
     best = config.load_config(out / "best.toml")  # a full walker config that `walk --config` takes
     assert best.outcome.stall_window_s == 0.0  # the search-only stall rule is not carried into it
+
+
+def test_model_sections_cannot_be_searched(tmp_path):
+    """Body, joint and sim values define the compiled model shared by a batch: searching one is refused."""
+    p = _write(tmp_path, '\n[[param]]\nkey = "body.thigh_length_m"\nkind = "set"\nlo = 0.3\nhi = 0.4\n')
+    with pytest.raises(ConfigError, match="body.thigh_length_m.*compiled model"):
+        calibrate.load_spec(p)
+    spec = calibrate.load_spec(CALIB)
+    a = config.load_config(spec.base_config)
+    b = config.load_config(spec.base_config, {"body.thigh_length_m": 0.35})
+    with pytest.raises(ConfigError, match="share the body, joints and sim"):
+        calibrate.evaluate(spec, [a, b], 0.01, ("none",), compiled=calibrate.compile_batch(a, 0.005))
