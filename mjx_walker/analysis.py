@@ -1,11 +1,11 @@
 """Gait analysis of recorded rollouts: events, steady cycles and the metrics of ``metrics.json``.
 
-Works on the numpy record dict of :func:`mjx_walker.rollout.run`. Definitions:
+Works on the numpy record dict of one case of :func:`mjx_walker.engine.rollout` (samples first). Definitions:
 
 - touchdown / lift-off: the foot-contact events of the controller (hysteresis on the foot's vertical
   force, ``contact.foot_contact``), at their exact step.
-- heel contact (HC): a touchdown after at least ``min_swing_s`` in the air; other touchdowns are
-  spurious (chatter, swing scuffing). Toe-off (TO): the last lift-off before the next HC.
+- heel contact (HC): a touchdown after at least ``ground.min_swing_s`` in the air; other touchdowns
+  are spurious (chatter, swing scuffing). Toe-off (TO): the last lift-off before the next HC.
 - a gait cycle runs from one right HC to the next; the steady window is the last ``steady_cycles``
   complete cycles before the end of the run (or the fall). Without ground contact (fixed trunk) the
   cycles are the wraps of the right oscillator phase.
@@ -22,10 +22,10 @@ import math
 
 import numpy as np
 
-from . import model, muscles, reference
+from . import muscles, reference
 from .config import WalkerConfig
-from .contact import MIN_SWING_S
-
+from .state import Outcome
+from .walker import Walker
 
 
 def events(rec: dict, leg: int) -> tuple[np.ndarray, np.ndarray]:
@@ -39,7 +39,7 @@ def events(rec: dict, leg: int) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def heel_contacts(td: np.ndarray, lo: np.ndarray, dt: float, min_swing_s: float = MIN_SWING_S):
+def heel_contacts(td: np.ndarray, lo: np.ndarray, dt: float, min_swing_s: float):
     """Heel contacts (touchdowns after a swing of >= min_swing_s) and the toe-off before each next HC."""
     hc = []
     for t in td:
@@ -72,7 +72,7 @@ def resample_cycles(rec: dict, values: np.ndarray, bounds: list[tuple[int, int]]
     return np.asarray(out).reshape((len(bounds), n) + values.shape[1:])
 
 
-def leg_angles(w: model.Walker, rec: dict) -> np.ndarray:
+def leg_angles(w: Walker, rec: dict) -> np.ndarray:
     """(samples, 2, 3) joint angles (rad) of the right and left leg."""
     return rec["qpos"][:, list(w.index.leg_qpos)].reshape(-1, 2, 3)
 
@@ -98,7 +98,7 @@ def _rms(a, b) -> float:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
-def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, start_step: int = 0) -> dict:
+def gait_metrics(cfg: WalkerConfig, w: Walker, rec: dict, reset: str, start_step: int = 0) -> dict:
     """All metrics of ``metrics.json`` for one recorded run (see module docstring); steps are absolute.
 
     Events before ``start_step`` (e.g. while settling before a reset mode was switched on) are ignored.
@@ -110,10 +110,10 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, star
     m: dict = {
         "reset": reset,
         "fixed_trunk": w.fixed_trunk,
-        "outcome": model.Outcome(outcome).name.lower(),
-        "fell": outcome == model.Outcome.FELL,
-        "unstable": outcome == model.Outcome.UNSTABLE,
-        "stalled": outcome == model.Outcome.STALLED,
+        "outcome": Outcome(outcome).name.lower(),
+        "fell": outcome == Outcome.FELL,
+        "unstable": outcome == Outcome.UNSTABLE,
+        "stalled": outcome == Outcome.STALLED,
         "seconds": float(done_steps * dt),
         "ankle_gains_mgh": muscles.ankle_gains(cfg),
     }
@@ -127,10 +127,11 @@ def gait_metrics(cfg: WalkerConfig, w: model.Walker, rec: dict, reset: str, star
     # Touchdowns count from start_step; earlier lift-offs still tell how long the foot was in the air.
     td, lo = events(rec, 0)
     td = keep(td)
-    hc, to = heel_contacts(td, lo, dt)
+    ms = cfg.ground.min_swing_s
+    hc, to = heel_contacts(td, lo, dt, ms)
     ltd, llo = events(rec, 1)
     ltd = keep(ltd)
-    lhc, lto = heel_contacts(ltd, llo, dt)
+    lhc, lto = heel_contacts(ltd, llo, dt, ms)
     m["events"] = {"right_hc_steps": hc, "right_to_steps": to, "left_hc_steps": lhc, "left_to_steps": lto}
     if w.fixed_trunk or hc.size < 2:
         bounds_all = keep(phase_wraps(rec, 0))

@@ -100,7 +100,7 @@ def mjcf(cfg: WalkerConfig, fixed_trunk: bool = False) -> str:
       <joint name="root_pitch" type="hinge" axis="0 -1 0"/>"""
     return f"""<mujoco model="aoi2008_walker">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{cfg.sim.dt_s!r}" gravity="0 0 {-b.gravity_m_s2!r}" integrator="{_INTEGRATORS[cfg.sim.integrator]}">
+  <option timestep="{cfg.sim.dt_s!r}" gravity="0 0 {-b.gravity_m_s2!r}" integrator="{_INTEGRATORS[cfg.sim.integrator]}" jacobian="{cfg.sim.jacobian}">
     <flag contact="disable"/>
   </option>
   <worldbody>
@@ -157,11 +157,18 @@ def index(mj: mujoco.MjModel) -> Index:
 MODEL_SECTIONS = ("body", "joints", "sim")
 """Config sections that define the compiled MuJoCo model's dynamics (the ground values in the MJCF
 only place a visual box). Cases that share these sections share one compiled model."""
+MODEL_KEYS = ("delays.buffer_ms",)
+"""Single keys outside those sections that set a compiled size (the delay history length)."""
+
+
+def is_model_key(key: str) -> bool:
+    """Whether a dotted config key changes the compiled model (so it cannot vary inside one batch)."""
+    return key.split(".")[0] in MODEL_SECTIONS or key in MODEL_KEYS
 
 
 def model_key(cfg: WalkerConfig) -> tuple:
     """What two configs must share to run on one compiled walker."""
-    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS)
+    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS) + (cfg.delays.buffer_ms,)
 
 
 def build(cfg: WalkerConfig, fixed_trunk: bool = False) -> tuple[mujoco.MjModel, Index]:

@@ -2,30 +2,34 @@
 
 The parameters the paper does not fix (or fixes only partly) are searched within bounds given in a
 calibration TOML (``configs/calibrate.toml``); each generation's whole population is one vmapped,
-jitted rollout. Each candidate runs as 4 cases, one per reset mode: every case walks
-``settle_s`` without reset, then its mode is switched on (phi_hat = phi) and the horizon is counted
-from there. The ankle-gain statement of Sec. 3.2 is kept as a constraint: strength parameters of
-the ankle muscles scale F-bar and L-bar together (``scale_pair``), which leaves kappa M^2 F / L-bar
-unchanged while changing the torque capacity F M.
+jitted rollout (:mod:`mjx_walker.engine`). Each candidate runs as 4 cases, one per reset mode: every
+case walks ``settle_s`` without reset, then its mode is switched on (phi_hat = phi) and the horizon
+is counted from there. The ankle-gain statement of Sec. 3.2 is kept as a constraint: strength
+parameters of the ankle muscles scale F-bar and L-bar together (``scale_pair``), which leaves
+kappa M^2 F / L-bar unchanged while changing the torque capacity F M.
 
 Objective (minimised), per candidate:
   J = w_survive * sum_modes (1 - t_survived / (settle + horizon)) (falls, stalls, instability)
     + sum_terms min(cap, ((value - target) / tolerance)^2)       (the 'none' case's steady gait)
+    + w_push * sum_pushes (1 - t_survived_after_push / push_horizon) ([[push]] constraints)
 Terms: speed, cycle time, duty factor, joint-angle RMS (hip, knee, ankle), vertical GRF peaks,
 the largest horizontal GRF of the mean cycle, the vertical GRF's RMS against Winter's curve,
 touchdowns per stride of each foot. A case that stalls (hip advances less than
 ``stall_min_progress_m`` in ``stall_window_s``) ends there: standing still is not walking.
+``[[push]]`` constraints (e.g. the paper's Fig. 6 recoveries) add pushed cases: walk ``settle_s``,
+switch the mode on, walk ``push_lead_s``, push, and count survival for ``push_horizon_s``.
 
 Curriculum: the horizon grows through ``horizons_s`` once the generation's best candidate survives
-the current horizon in every mode counted; reset modes other than 'none' enter the objective from
-``modes_from_horizon_s`` on. Outputs in ``--out``: ``state.pkl`` (resumable), ``history.csv``,
-``best.toml`` (a full walker config), ``best.json`` (its metrics), ``convergence.png``.
+the current horizon in every mode counted; reset modes other than 'none' (and the pushes) enter the
+objective from ``modes_from_horizon_s`` on. Several seeds (``--seeds 1-8``) run independent searches
+whose populations share one batched rollout per generation, each in ``out/seed-<k>/``. Outputs per
+search: ``state.pkl`` (resumable), ``history.csv``, ``best.toml`` (a full walker config),
+``best.json`` (its metrics), ``convergence.png``.
 """
 
 from __future__ import annotations
 
 import copy
-import difflib
 import csv
 import dataclasses
 import json
@@ -36,19 +40,20 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from . import analysis, body, config as config_mod, model, rollout
+from . import analysis, body, config as config_mod, engine, outputs, schema, walker
 from .analysis import jsonable
-from .config import RESET_MODES, ConfigError
+from .config import RESET_MODES, ConfigError, steps_of
+from .schema import choice, integer, mapping, names, number, numbers, table, tables, text, texts
+from .state import Outcome
 
 OBJECTIVE_TERMS = ("speed_m_s", "cycle_s", "duty_factor", "rms_hip", "rms_knee", "rms_ankle",
                    "grf_first", "grf_second", "grf_x_peak", "grf_rms_vertical", "touchdowns_r", "touchdowns_l")
 
 
 @dataclasses.dataclass(frozen=True)
-class SearchParam:
+class ParamSpec:
     """One searched coordinate, mapped from the unit interval.
 
     kind 'set': value = lo + u (hi - lo) written to every key;
@@ -56,14 +61,45 @@ class SearchParam:
     kind 'scale_pair': as 'scale' (used for F-bar and L-bar together: gain-preserving).
     """
 
-    name: str
-    keys: tuple[str, ...]
-    kind: str
-    lo: float
-    hi: float
+    kind: str = choice(("set", "scale", "scale_pair"))
+    lo: float = number(-1e9, 1e9, "", "lower bound (value for 'set', factor for scales)")
+    hi: float = number(-1e9, 1e9, "", "upper bound")
+    key: str = text("one dotted walker config key", default="")
+    keys: tuple = texts("several keys moved together", default=())
+    name: str = text("a label", default="")
+
+    def validate(self, path: str) -> None:
+        if bool(self.key) == bool(self.keys):
+            raise ConfigError(f"[{path}]: give exactly one of key = \"...\" or keys = [\"...\", ...]")
+        if not self.lo < self.hi:
+            raise ConfigError(f"{path}.lo, hi = {self.lo}, {self.hi}: need lo < hi")
+        if self.kind != "set" and self.lo <= 0:
+            raise ConfigError(f"{path}.lo = {self.lo}: a scale factor must be > 0")
+        for i, k in enumerate(self.all_keys):
+            where = f"{path}.{'key' if self.key else f'keys[{i}]'}"
+            if body.is_model_key(k):
+                raise ConfigError(f"{where} = '{k}': [{k.split('.')[0]}] defines the compiled model and cannot be "
+                                  f"searched (searchable: every section but {', '.join(body.MODEL_SECTIONS)})")
+            try:
+                meta = config_mod.field_spec(k)
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: {exc}") from None
+            if meta.get("kind") != "number":
+                raise ConfigError(f"{where} = '{k}': not a real-valued parameter")
+            if self.kind == "set":
+                for b, v in (("lo", self.lo), ("hi", self.hi)):
+                    schema.check_value(f"{path}.{b} (for {k})", v, meta)
+
+    @property
+    def all_keys(self) -> tuple[str, ...]:
+        return (self.key,) if self.key else tuple(self.keys)
+
+    @property
+    def label(self) -> str:
+        return self.name or self.all_keys[0]
 
     def value(self, u: float) -> float:
-        u = min(1.0, max(0.0, float(u)))
+        u = min(1.0, max(0.0, float(u)))  # CMA-ES samples inside its bounds; this only guards rounding
         if self.kind == "set":
             return self.lo + u * (self.hi - self.lo)
         return self.lo * (self.hi / self.lo) ** u
@@ -75,112 +111,126 @@ class SearchParam:
 
 
 @dataclasses.dataclass(frozen=True)
+class ObjectiveSpec:
+    w_survive: float = number(0, 1e6, "", "weight of the survival term", default=100.0)
+    cap: float = number(0, 1e6, "", "cap of each gait term", lo_open=True, default=25.0)
+    w_push: float = number(0, 1e6, "", "weight of the [[push]] constraints", default=100.0)
+    targets: dict = mapping("term = target value", default={})
+    tolerances: dict = mapping("term = tolerance (> 0)", default={})
+
+    def validate(self, path: str) -> None:
+        terms = list(self.targets) + [t for t in self.tolerances if t not in self.targets]
+        for t in terms:  # unknown names first: a typo is reported as a typo, not as a missing pair
+            if t not in OBJECTIVE_TERMS:
+                raise ConfigError(f"objective term '{t}' unknown{schema.did_you_mean(t, OBJECTIVE_TERMS)} "
+                                  f"(known: {', '.join(OBJECTIVE_TERMS)})")
+        for t in terms:
+            if t not in self.targets or t not in self.tolerances:
+                raise ConfigError(f"objective term '{t}': objective.targets and objective.tolerances must both give it")
+            schema.check_number(f"objective.targets.{t}", self.targets[t], {"lo": -1e6, "hi": 1e6})
+            schema.check_number(f"objective.tolerances.{t}", self.tolerances[t], {"lo": 0, "hi": 1e6, "lo_open": True})
+
+
+@dataclasses.dataclass(frozen=True)
+class PushSpec:
+    """A pushed case the candidate must survive (e.g. the paper's Fig. 6 recoveries)."""
+
+    mode: str = choice(RESET_MODES)
+    magnitude_N: float = number(-1e4, 1e4, "N")
+    timing_pct: float = number(0, 100, "%", "onset after a right heel contact, % of the 1.0 s cycle", hi_open=True)
+    duration_s: float = number(0, 10, "s", lo_open=True, default=0.1)
+
+
+@dataclasses.dataclass(frozen=True)
 class CalibSpec:
+    """A calibration TOML (``configs/calibrate.toml``)."""
+
+    base_config: str = text("the walker config the search starts from (path relative to this file, or a name)")
+    seed: int = integer(0, 2 ** 31 - 1)
+    population: int = integer(4, 100000)
+    sigma0: float = number(1e-3, 1.0)
+    max_generations: int = integer(1, 100000)
+    settle_s: float = number(0, 600, "s")
+    horizons_s: tuple = numbers(0, 3600, "s", increasing=True, max_len=100)
+    modes_from_horizon_s: float = number(0, 1e4, "s")
+    record_last_s: float = number(1, 600, "s")
+    record_interval_s: float = number(1e-4, 1, "s")
+    overrides: dict = mapping("walker config values for the search only (e.g. the stall rule)", default={})
+    objective: ObjectiveSpec = table(default=ObjectiveSpec())
+    param: tuple[ParamSpec, ...] = tables("searched parameters", max_len=500, default=())
+    push: tuple[PushSpec, ...] = tables("pushes to survive", max_len=64, default=())
+    push_lead_s: float = number(0, 600, "s", "walked with the mode on before a [[push]]", default=5.0)
+    push_horizon_s: float = number(0, 3600, "s", "a [[push]] counts survival this long", lo_open=True, default=10.0)
+
+    def validate(self, path: str) -> None:
+        if not self.param:
+            raise ConfigError("no [[param]] to search")
+        if any(h <= 0 for h in self.horizons_s):
+            raise ConfigError(f"horizons_s = {list(self.horizons_s)}: each must be > 0 s")
+        for k, v in self.overrides.items():
+            schema.check_value(f"overrides.\"{k}\"", v, config_mod.field_spec(k))
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """A loaded calibration: the spec, its base config (resolved) and what it implies."""
+
+    spec: CalibSpec
+    path: Path
     base_config: Path
-    seed: int
-    population: int
-    sigma0: float
-    max_generations: int
-    settle_s: float
-    horizons_s: tuple[float, ...]
-    modes_from_horizon_s: float
-    record_last_s: float
-    record_interval_s: float
-    overrides: dict
-    targets: dict
-    tolerances: dict
-    w_survive: float
-    cap: float
-    params: tuple[SearchParam, ...]
+    base: dict
+
+    def __getattr__(self, name):  # spec fields read through (calib.population, ...)
+        return getattr(self.spec, name)
+
+    @property
+    def params(self) -> tuple[ParamSpec, ...]:
+        return self.spec.param
 
 
-_TOP = {"base_config", "seed", "population", "sigma0", "max_generations", "settle_s", "horizons_s",
-        "modes_from_horizon_s", "record_last_s", "record_interval_s", "overrides", "objective", "param"}
-
-
-def _need(tbl, key, path, kind=float, lo=-math.inf, hi=math.inf):
-    if key not in tbl:
-        raise ConfigError(f"missing key '{path}{key}'")
-    v = tbl[key]
-    if kind in (int, float):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
-            raise ConfigError(f"{path}{key} = {v!r}: allowed range is [{lo}, {hi}]")
-        return kind(v)
-    return v
-
-
-def load_spec(path: str | Path) -> CalibSpec:
-    """Read and validate a calibration TOML."""
+def load_spec(path: str | Path) -> Calibration:
+    """Read and validate a calibration TOML, its base config and every bound against it."""
     path = Path(path)
-    d = config_mod.load_dict(path)
-    for k in d:
-        if k not in _TOP:
-            raise ConfigError(f"unknown key '{k}' in {path}; allowed: {', '.join(sorted(_TOP))}")
-    base = (path.parent / _need(d, "base_config", "", str)).resolve()
-    if not base.is_file():
-        raise ConfigError(f"base_config = {d['base_config']!r}: file not found ({base})")
-    obj = d.get("objective", {})
-    targets = obj.get("targets", {})
-    tols = obj.get("tolerances", {})
-    terms = list(targets) + [t for t in tols if t not in targets]
-    for t in terms:  # unknown names first: a typo is reported as a typo, not as a missing pair
-        if t not in OBJECTIVE_TERMS:
-            near = difflib.get_close_matches(t, OBJECTIVE_TERMS, n=1)
-            raise ConfigError(f"objective term '{t}' unknown{'; did you mean ' + repr(near[0]) + '?' if near else ''}"
-                              f" (known: {', '.join(OBJECTIVE_TERMS)})")
-    for t in terms:
-        if t not in targets or t not in tols:
-            raise ConfigError(f"objective term '{t}': objective.targets and objective.tolerances must both give it")
-        if not tols[t] > 0:
-            raise ConfigError(f"objective.tolerances.{t} = {tols[t]}: must be > 0")
-    params = []
-    base_dict = config_mod.load_dict(base)
-    for k in obj:
-        if k not in ("w_survive", "cap", "targets", "tolerances"):
-            raise ConfigError(f"unknown key 'objective.{k}'; allowed: w_survive, cap, targets, tolerances")
-    for i, p in enumerate(d.get("param", [])):
-        where = f"param[{i}]."
-        for k in p:
-            if k not in ("name", "key", "keys", "kind", "lo", "hi"):
-                near = difflib.get_close_matches(k, ("name", "key", "keys", "kind", "lo", "hi"), n=1)
-                raise ConfigError(f"unknown key '{where}{k}'{'; did you mean ' + repr(near[0]) + '?' if near else ''}")
-        kind = _need(p, "kind", where, str)
-        if kind not in ("set", "scale", "scale_pair"):
-            raise ConfigError(f"{where}kind = {kind!r}: must be 'set', 'scale' or 'scale_pair'")
-        lo, hi = _need(p, "lo", where), _need(p, "hi", where)
-        if not lo < hi or (kind != "set" and lo <= 0):
-            raise ConfigError(f"{where}lo, hi = {lo}, {hi}: need lo < hi (and lo > 0 for scales)")
-        keys = tuple(p["keys"]) if "keys" in p else (_need(p, "key", where, str),)
-        for k in keys:  # every key must exist in the base config, outside the compiled model
-            config_mod.get_dotted(base_dict, k)
-            if k.split(".")[0] in body.MODEL_SECTIONS:
-                raise ConfigError(f"{where}key '{k}': [{k.split('.')[0]}] defines the compiled model and cannot be "
-                                  f"searched (searchable: every section but {', '.join(body.MODEL_SECTIONS)})")
-        params.append(SearchParam(name=p.get("name", keys[0]), keys=keys, kind=kind, lo=lo, hi=hi))
-    if not params:
-        raise ConfigError(f"{path}: no [[param]] to search")
-    horizons = tuple(float(h) for h in _need(d, "horizons_s", "", list))
-    if not horizons or any(h <= 0 for h in horizons) or list(horizons) != sorted(horizons):
-        raise ConfigError(f"horizons_s = {horizons}: must be increasing positive seconds")
-    return CalibSpec(
-        base_config=base, seed=_need(d, "seed", "", int, 0, 2 ** 31), population=_need(d, "population", "", int, 4, 100000),
-        sigma0=_need(d, "sigma0", "", float, 1e-3, 1.0), max_generations=_need(d, "max_generations", "", int, 1, 100000),
-        settle_s=_need(d, "settle_s", "", float, 0, 600), horizons_s=horizons,
-        modes_from_horizon_s=_need(d, "modes_from_horizon_s", "", float, 0, 1e4),
-        record_last_s=_need(d, "record_last_s", "", float, 1, 600),
-        record_interval_s=_need(d, "record_interval_s", "", float, 1e-4, 1),
-        overrides=dict(d.get("overrides", {})), targets=dict(targets), tolerances=dict(tols),
-        w_survive=float(obj.get("w_survive", 100.0)), cap=float(obj.get("cap", 25.0)), params=tuple(params))
+    spec = schema.build(CalibSpec, schema.read_toml(path, "calibration spec"), "")
+    base_path = config_mod.resolve_config(spec.base_config, path.parent)
+    base = config_mod.load_dict(base_path)
+    try:
+        cfg = config_mod.config_from_dict(base)
+    except ConfigError as exc:
+        raise ConfigError(f"base_config {base_path}: {exc}") from None
+    dt = cfg.sim.dt_s
+    steps_of("settle_s", spec.settle_s, dt)
+    steps_of("record_interval_s", spec.record_interval_s, dt, allow_zero=False)
+    for i, h in enumerate(spec.horizons_s):
+        steps_of(f"horizons_s[{i}]", h, dt)
+    for i, prm in enumerate(spec.param):
+        for k in prm.all_keys:
+            try:
+                v = config_mod.get_dotted(base, k)
+            except ConfigError:
+                v = None
+            if prm.kind != "set":
+                if v is None:
+                    raise ConfigError(f"param[{i}]: '{k}' is not in the base config, so it cannot be scaled")
+                meta = config_mod.field_spec(k)
+                for b, f in (("lo", prm.lo), ("hi", prm.hi)):
+                    schema.check_value(f"param[{i}].{b}: {k} = {v} x {f}", float(v) * f, meta)
+    c = Calibration(spec=spec, path=path, base_config=base_path, base=base)
+    for k, v in spec.overrides.items():  # the search's own values must make a valid config
+        d = copy.deepcopy(base)
+        config_mod.set_dotted(d, k, v)
+        config_mod.config_from_dict(d)
+    return c
 
 
-def candidate_dict(spec: CalibSpec, base: dict, u: np.ndarray) -> dict:
+def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
     """The config mapping of one candidate (unit-cube coordinates ``u``)."""
     d = copy.deepcopy(base)
-    for k, v in spec.overrides.items():
+    for k, v in calib.spec.overrides.items():
         config_mod.set_dotted(d, k, v)
-    for prm, ui in zip(spec.params, u):
+    for prm, ui in zip(calib.params, u):
         v = prm.value(ui)
-        for k in prm.keys:
+        for k in prm.all_keys:
             if prm.kind == "set":
                 config_mod.set_dotted(d, k, v)
             else:
@@ -188,117 +238,84 @@ def candidate_dict(spec: CalibSpec, base: dict, u: np.ndarray) -> dict:
     return d
 
 
-def x0_of(spec: CalibSpec, base: dict) -> np.ndarray:
+def x0_of(calib: Calibration, base: dict) -> np.ndarray:
     """Start of the search: the base config's values (scales at 1), kept off the bounds."""
     x = []
-    for prm in spec.params:
-        if prm.kind == "set":
-            v = float(config_mod.get_dotted(base, prm.keys[0]))
-        else:
-            v = 1.0
+    for prm in calib.params:
+        v = float(config_mod.get_dotted(base, prm.all_keys[0])) if prm.kind == "set" else 1.0
         x.append(min(0.95, max(0.05, prm.unit(min(max(v, prm.lo), prm.hi)))))
     return np.asarray(x)
 
 
-def _stack(trees):
-    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *trees)
-
-
 @dataclasses.dataclass(frozen=True)
-class Compiled:
-    """The batched walker functions for one compiled model and record shape (build once, reuse)."""
+class Job:
+    """One case of an evaluation: a config walked in a mode (optionally pushed)."""
 
-    walker: model.Walker
-    key: tuple
-    n_rec: int
-    every: int
-    init: object
-    chunk: object
-
-
-def compile_batch(cfg, record_interval_s: float) -> Compiled:
-    """Jitted batched ``init_state`` and 1-s rollout chunk for every config sharing ``cfg``'s model."""
-    w = model.make_walker(cfg)
-    every = max(1, int(round(record_interval_s / w.dt)))
-    n_rec = max(1, int(round(1.0 / (every * w.dt))))
-    return Compiled(walker=w, key=body.model_key(cfg), n_rec=n_rec, every=every,
-                    init=jax.jit(jax.vmap(lambda q: model.init_state(w, q))),
-                    chunk=rollout.make_chunk(w, n_rec, every, batched=True, lean=True))
+    cfg: config_mod.WalkerConfig
+    mode: str
+    settle_s: float
+    horizon_s: float
+    metrics: bool = False
+    push_N: float = 0.0
+    push_after_s: float = 0.0
+    """A push starts at the first right heel contact from this time on, plus ``push_delay_s``."""
+    push_delay_s: float = 0.0
+    push_s: float = 0.1
 
 
-def evaluate(spec: CalibSpec, cfgs: list, horizon_s: float, modes: tuple[str, ...], log=None,
-             all_metrics: bool = False, settle_s: float | None = None, compiled: Compiled | None = None):
-    """Run every candidate config in every mode for settle + horizon; returns per-candidate results.
+def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, record_interval_s: float,
+                  progress=None) -> tuple[list[dict], dict]:
+    """Run every job in one batched rollout (the engine); per job: survival, outcome, metrics if asked.
 
-    Gait metrics are computed for the 'none' case of each candidate (``all_metrics``: every mode's).
-    ``compiled`` (from :func:`compile_batch`) is reused across calls; all configs must share its model.
+    ``t_survived`` counts from t = 0 (settling included) up to ``settle + horizon``; for a pushed job
+    ``t_after_push`` counts from the push onset.
     """
-    compiled = compiled or compile_batch(cfgs[0], spec.record_interval_s)
-    for i, c in enumerate(cfgs):
-        if body.model_key(c) != compiled.key:
-            raise ConfigError(f"config {i} differs from the compiled model in [{'], ['.join(body.MODEL_SECTIONS)}]: "
-                              "cases of one batch must share the body, joints and sim sections")
-    w, n_rec, every, init, fn = compiled.walker, compiled.n_rec, compiled.every, compiled.init, compiled.chunk
     dt = w.dt
-    # Settling (no reset) precedes the counted horizon only when reset modes are evaluated.
-    if settle_s is None:
-        settle_s = spec.settle_s if modes != ("none",) else 0.0
-    settle_steps = int(round(settle_s / dt))
-    plist = []
-    for c in cfgs:
-        for mode in modes:
-            plist.append(model.params_from_config(c, reset=mode, reset_start_s=settle_s, xp=np))
-    p = _stack(plist)
-    s = init(p)
-    snap = jax.vmap(rollout.Snapshot.of)(s)
-    chunk_steps = n_rec * every
-    total = settle_s + horizon_s
-    n_chunks = int(math.ceil(round(total / dt) / chunk_steps))
-    rec_from = max(0, n_chunks - int(math.ceil(spec.record_last_s / (chunk_steps * dt))))
-    n_modes = len(modes)
-    rec_idx = (np.arange(len(plist)) if all_metrics  # the cases whose records come back to the host
-               else np.arange(len(cfgs)) * n_modes + modes.index("none"))
-    recs = []
-    t0 = time.perf_counter()
-    chunks_run = 0
-    for k in range(n_chunks):
-        s, snap, rec = fn(p, s, snap)
-        chunks_run += 1
-        if k >= rec_from:
-            recs.append(jax.device_get(jax.tree_util.tree_map(lambda a: a[rec_idx], rec)))
-        if log is not None and (k + 1) % 10 == 0:
-            done = int(jnp.sum(s.outcome != model.Outcome.WALKING))
-            wall = time.perf_counter() - t0
-            log(f"    chunk {k + 1}/{n_chunks}: {done}/{len(plist)} cases ended, "
-                f"{(k + 1) * chunk_steps * dt * len(plist) / wall:.0f} sim-s/wall-s")
-        if bool(jnp.all(s.outcome != model.Outcome.WALKING)):
-            break
-    sim_wall = time.perf_counter() - t0
-    outcome = np.asarray(s.outcome).reshape(len(cfgs), n_modes)
-    ostep = np.asarray(s.outcome_step).reshape(len(cfgs), n_modes)
-    end_step = chunks_run * chunk_steps
-    # Survival is counted from t = 0 (settling included), so a candidate that falls while settling
-    # still ranks by how long it walked.
-    t_surv = np.where(outcome == model.Outcome.WALKING, total, np.clip(ostep * dt, 0.0, total))
-    records = {f.name: np.concatenate([np.asarray(getattr(r, f.name)) for r in recs], axis=1)
-               for f in dataclasses.fields(rollout.Record)} if recs else None
-    def metrics_of(row, cfg, mode):
-        if records is None:
-            return None
-        m = analysis.gait_metrics(cfg, w, {k: v[row] for k, v in records.items()}, mode, start_step=settle_steps)
-        m.pop("events", None)
-        return m
-
-    results = []
-    for i, c in enumerate(cfgs):
-        res = {"t_survived": {m: float(t_surv[i, j]) for j, m in enumerate(modes)}, "total_s": total,
-               "outcome": {m: model.Outcome(int(outcome[i, j])).name.lower() for j, m in enumerate(modes)},
-               "metrics": metrics_of(i * n_modes + modes.index("none") if all_metrics else i, c, "none")}
-        if all_metrics:
-            res["metrics_by_mode"] = {m: metrics_of(i * n_modes + j, c, m) for j, m in enumerate(modes)}
-        results.append(res)
-    info = {"cases": len(plist), "sim_wall_s": sim_wall, "sim_s_per_wall_s": end_step * dt * len(plist) / sim_wall}
-    return results, info
+    for i, j in enumerate(jobs):
+        if body.model_key(j.cfg) != w.key:
+            raise ConfigError(f"job {i}: its config differs from the compiled model in [{'], ['.join(body.MODEL_SECTIONS)}]"
+                              ": cases of one batch must share the body, joints and sim sections")
+    every = steps_of("record_interval_s", record_interval_s, dt, allow_zero=False)
+    plist, ends = [], []
+    for j in jobs:
+        total = j.settle_s + j.horizon_s
+        p = walker.params_from_config(j.cfg, reset=j.mode, reset_start_s=j.settle_s, stop_s=total, xp=np)
+        if j.push_N:
+            p = p.replace(push_force=np.asarray(j.push_N, p.push_force.dtype),
+                          push_trigger=np.int32(steps_of("push after", j.push_after_s, dt)),
+                          push_delay=np.int32(round(j.push_delay_s / dt)),
+                          push_steps=np.int32(steps_of("push duration", j.push_s, dt)))
+        plist.append(p)
+        ends.append(steps_of("horizon", total, dt))
+    p = engine.batch(plist)
+    s = engine.init_batch(w, p)
+    total = max(ends)
+    total = int(math.ceil(total / every) * every)
+    chunk, _ = engine.chunking(total, int(round(1.0 / dt)), every)
+    rec_cases = [i for i, j in enumerate(jobs) if j.metrics]
+    rec_from = max(0, total - steps_of("record_last_s", record_last_s, dt) - chunk)
+    rec = engine.Recorder(every, engine.lean_sample, from_step=rec_from, cases=rec_cases) if rec_cases else None
+    res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=rec, progress=progress)
+    outcome = np.asarray(res.state.outcome)
+    ostep = np.asarray(res.state.outcome_step).astype(np.int64)
+    push_at = np.asarray(res.state.push_at).astype(np.int64)
+    out = []
+    row = {c: k for k, c in enumerate(rec_cases)}
+    for i, j in enumerate(jobs):
+        tot = j.settle_s + j.horizon_s
+        t = tot if outcome[i] == Outcome.WALKING else float(np.clip(ostep[i] * dt, 0.0, tot))
+        r = {"t_survived": t, "total_s": tot, "outcome": Outcome(int(outcome[i])).name.lower()}
+        if j.push_N:  # a push never armed (no heel contact) counts as not survived
+            r["t_after_push"] = max(0.0, t - push_at[i] * dt) if push_at[i] >= 0 else 0.0
+        if j.metrics and res.records is not None:
+            recs = {k: v[row[i]] for k, v in res.records.items()}
+            m = analysis.gait_metrics(j.cfg, w, recs, j.mode, start_step=steps_of("settle", j.settle_s, dt))
+            m.pop("events", None)
+            r["metrics"] = m
+        out.append(r)
+    info = {"cases": len(jobs), "wall_s": res.info["wall_s"], "run_s": res.info["run_s"],
+            "sim_s_per_wall_s": res.info["steps_computed"] * dt / max(res.info["wall_s"], 1e-9)}
+    return out, info
 
 
 def gait_terms(m: dict | None) -> dict[str, float]:
@@ -318,17 +335,21 @@ def gait_terms(m: dict | None) -> dict[str, float]:
             "touchdowns_l": m.get("left_touchdowns_per_stride", nan)}
 
 
-def objective(spec: CalibSpec, res: dict, modes_counted: tuple[str, ...]) -> float:
-    """J of one candidate (see module docstring); lower is better."""
+def objective(calib, res: dict, modes_counted: tuple[str, ...]) -> float:
+    """J of one candidate (see module docstring); lower is better. ``res``: t_survived per mode,
+    total_s, metrics of the 'none' case, and optionally push survival fractions ``push_frac``."""
+    spec = calib.spec if isinstance(calib, Calibration) else calib
+    obj = spec.objective
     surv = sum(1.0 - res["t_survived"][m] / res["total_s"] for m in modes_counted)
-    J = spec.w_survive * surv
-    terms = gait_terms(res["metrics"])
-    for t in spec.targets:
+    J = obj.w_survive * surv
+    terms = gait_terms(res.get("metrics"))
+    for t in obj.targets:
         v = terms[t]
         if not np.isfinite(v):
-            J += spec.cap
+            J += obj.cap
         else:
-            J += min(spec.cap, ((v - spec.targets[t]) / spec.tolerances[t]) ** 2)
+            J += min(obj.cap, ((v - obj.targets[t]) / obj.tolerances[t]) ** 2)
+    J += obj.w_push * sum(1.0 - f for f in res.get("push_frac", ()))
     return float(J)
 
 
@@ -355,129 +376,228 @@ def _plot_history(hist: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False, log=None) -> dict:
-    """Run (or resume) the search; returns the best candidate's record."""
+def parse_seeds(text_value: str | None, default: int) -> list[int]:
+    """'1-8' -> [1..8], '1,3,5' -> [1, 3, 5], None -> [default]; ConfigError otherwise."""
+    if text_value is None:
+        return [default]
+    out: list[int] = []
+    try:
+        for part in str(text_value).split(","):
+            part = part.strip()
+            if "-" in part[1:]:
+                a, b = part.split("-", 1)
+                lo, hi = int(a), int(b)
+                if hi < lo or hi - lo > 1000:
+                    raise ValueError
+                out.extend(range(lo, hi + 1))
+            else:
+                out.append(int(part))
+    except ValueError:
+        raise ConfigError(f"--seeds {text_value!r}: expected e.g. 1-8 or 1,3,5 (at most 1000 seeds)") from None
+    if any(not 0 <= s < 2 ** 31 for s in out) or len(set(out)) != len(out) or not out:
+        raise ConfigError(f"--seeds {text_value!r}: seeds must be distinct integers in [0, 2^31)")
+    return out
+
+
+def _fresh(calib: Calibration, seed: int) -> dict:
     import cma
 
+    es = cma.CMAEvolutionStrategy(x0_of(calib, calib.base), calib.spec.sigma0,
+                                  {"bounds": [0.0, 1.0], "popsize": calib.spec.population, "seed": seed, "verbose": -9})
+    return {"es": es, "generation": 0, "stage": 0, "best": None, "history": [], "wall_s": 0.0, "seed": seed}
+
+
+def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False, log=None,
+              seeds: list[int] | None = None, progress=None) -> list[dict]:
+    """Run (or resume) one search per seed, all populations in one batched rollout per generation.
+
+    Returns the best record of each search. With one seed and ``seeds`` None the outputs go to
+    ``out_dir`` itself; with ``seeds``, to ``out_dir/seed-<k>/``.
+    """
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-    spec = load_spec(calib_path)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    base = config_mod.load_dict(spec.base_config)
-    state_file = out / "state.pkl"
-    if resume and state_file.is_file():
-        st = pickle.loads(state_file.read_bytes())
-        log(f"resumed at generation {st['generation']} (horizon {spec.horizons_s[st['stage']]} s)")
-    else:
-        if state_file.is_file() and not resume:
-            raise ConfigError(f"{state_file} exists: pass --resume to continue it, or choose a new --out")
-        es = cma.CMAEvolutionStrategy(x0_of(spec, base), spec.sigma0,
-                                      {"bounds": [0.0, 1.0], "popsize": spec.population, "seed": spec.seed,
-                                       "verbose": -9})
-        st = {"es": es, "generation": 0, "stage": 0, "best": None, "history": [], "wall_s": 0.0}
-    t_start = time.perf_counter() - st["wall_s"]
-    compiled = None
-    while st["generation"] < spec.max_generations:
-        es = st["es"]
-        horizon = spec.horizons_s[st["stage"]]
-        modes = RESET_MODES if horizon >= spec.modes_from_horizon_s else ("none",)
-        X = es.ask()
-        dicts = [candidate_dict(spec, base, x) for x in X]
-        cfgs = [config_mod.config_from_dict(d) for d in dicts]
-        if compiled is None:  # search keys never touch the model sections: one compile serves all
-            compiled = compile_batch(cfgs[0], spec.record_interval_s)
-        results, info = evaluate(spec, cfgs, horizon, modes, log=log, compiled=compiled)
-        J = [objective(spec, r, modes) for r in results]
-        es.tell(X, J)
-        ib = int(np.argmin(J))
-        best_surv = min(results[ib]["t_survived"].values())
-        gen = st["generation"] + 1
-        b = st["best"]
-        if b is None or horizon > b["horizon_s"] or (horizon == b["horizon_s"] and J[ib] < b["J"]):
-            st["best"] = {"J": J[ib], "generation": gen, "horizon_s": horizon, "modes": list(modes),
-                          "u": np.asarray(X[ib]).tolist(), "config": dicts[ib], "result": results[ib]}
+    calib = load_spec(calib_path)
+    spec = calib.spec
+    out = outputs.prepare_dir(out_dir)
+    multi = seeds is not None
+    seeds = seeds if multi else [spec.seed]
+    dirs = [outputs.prepare_dir(out / f"seed-{k}") if multi else out for k in seeds]
+    states = []
+    for k, d in zip(seeds, dirs):
+        f = d / "state.pkl"
+        if f.is_file() and not resume:
+            raise ConfigError(f"{f} exists: pass --resume to continue it, or choose a new --out")
+        if resume and f.is_file():
+            try:
+                st = pickle.loads(f.read_bytes())
+            except Exception as exc:
+                raise ConfigError(f"{f}: not a readable search state ({exc})") from None
+            log(f"seed {k}: resumed at generation {st['generation']} (horizon {spec.horizons_s[st['stage']]} s)")
+        else:
+            st = _fresh(calib, k)
+        states.append(st)
+    w = walker.make_walker(config_mod.config_from_dict(candidate_dict(calib, calib.base, x0_of(calib, calib.base))))
+    t_start = time.perf_counter() - max(st["wall_s"] for st in states)
+    while any(st["generation"] < spec.max_generations for st in states):
+        live = [i for i, st in enumerate(states) if st["generation"] < spec.max_generations]
+        jobs, owners, asked = [], [], {}
+        for i in live:
+            st = states[i]
+            horizon = spec.horizons_s[st["stage"]]
+            modes = RESET_MODES if horizon >= spec.modes_from_horizon_s else ("none",)
+            X = st["es"].ask()
+            dicts = [candidate_dict(calib, calib.base, x) for x in X]
+            cfgs = [config_mod.config_from_dict(d) for d in dicts]
+            asked[i] = (X, dicts, cfgs, horizon, modes)
+            settle = spec.settle_s if modes != ("none",) else 0.0
+            for c_i, c in enumerate(cfgs):
+                for m in modes:
+                    jobs.append(Job(c, m, settle, horizon, metrics=(m == "none")))
+                    owners.append((i, c_i, m, None))
+                if modes != ("none",):
+                    for q_i, q in enumerate(spec.push):
+                        # timing: % of the nominal cycle 2 pi / omega after the first right HC past the lead
+                        delay = q.timing_pct / 100.0 * 2 * math.pi / c.cpg.omega_rad_s
+                        jobs.append(Job(c, q.mode, spec.settle_s, spec.push_lead_s + spec.push_horizon_s + 2.0,
+                                        push_N=q.magnitude_N, push_after_s=spec.settle_s + spec.push_lead_s,
+                                        push_delay_s=delay, push_s=q.duration_s))
+                        owners.append((i, c_i, q.mode, q_i))
+        results, info = evaluate_jobs(w, jobs, spec.record_last_s, spec.record_interval_s, progress=progress)
+        per: dict = {}
+        for (i, c_i, m, q_i), r in zip(owners, results):
+            e = per.setdefault((i, c_i), {"t_survived": {}, "outcome": {}, "metrics": None, "push_frac": []})
+            if q_i is None:
+                e["t_survived"][m] = r["t_survived"]
+                e["outcome"][m] = r["outcome"]
+                e["total_s"] = r["total_s"]
+                if "metrics" in r:
+                    e["metrics"] = r["metrics"]
+            else:
+                e["push_frac"].append(min(1.0, r["t_after_push"] / spec.push_horizon_s))
         wall = time.perf_counter() - t_start
-        row = {"generation": gen, "horizon_s": horizon, "n_modes": len(modes), "best_J": J[ib],
-               "median_J": float(np.median(J)), "best_so_far_J": st["best"]["J"],
-               "best_min_survival_s": best_surv,
-               "median_survival_none_s": float(np.median([r["t_survived"]["none"] for r in results])),
-               "wall_s": wall, "sim_s_per_wall_s": info["sim_s_per_wall_s"], "cases": info["cases"]}
-        st["history"].append(row)
-        log(f"gen {gen:4d} horizon {horizon:5.1f}s modes {len(modes)}  best J {J[ib]:9.3f}  median J "
-            f"{row['median_J']:9.3f}  best min-survival {best_surv:5.1f}s  median survival(none) "
-            f"{row['median_survival_none_s']:5.1f}s  {info['sim_s_per_wall_s']:.0f} sim-s/wall-s  wall {wall:.0f}s")
-        if best_surv >= results[ib]["total_s"] and st["stage"] < len(spec.horizons_s) - 1:
-            st["stage"] += 1
-            log(f"  curriculum: horizon -> {spec.horizons_s[st['stage']]} s")
-        st["generation"] = gen
-        st["wall_s"] = wall
-        _write_outputs(out, st, spec)
-        state_file.write_bytes(pickle.dumps(st))
-    return st["best"]
+        for i in live:
+            st = states[i]
+            X, dicts, cfgs, horizon, modes = asked[i]
+            res = [per[(i, c_i)] for c_i in range(len(X))]
+            J = [objective(calib, r, modes) for r in res]
+            st["es"].tell(X, J)
+            ib = int(np.argmin(J))
+            best_surv = min(res[ib]["t_survived"].values())
+            gen = st["generation"] + 1
+            b = st["best"]
+            if b is None or horizon > b["horizon_s"] or (horizon == b["horizon_s"] and J[ib] < b["J"]):
+                st["best"] = {"J": J[ib], "generation": gen, "horizon_s": horizon, "modes": list(modes),
+                              "u": np.asarray(X[ib]).tolist(), "config": dicts[ib], "result": res[ib]}
+            row = {"generation": gen, "horizon_s": horizon, "n_modes": len(modes), "best_J": J[ib],
+                   "median_J": float(np.median(J)), "best_so_far_J": st["best"]["J"],
+                   "best_min_survival_s": best_surv,
+                   "median_survival_none_s": float(np.median([r["t_survived"]["none"] for r in res])),
+                   "wall_s": wall, "sim_s_per_wall_s": info["sim_s_per_wall_s"], "cases": info["cases"]}
+            st["history"].append(row)
+            log(f"seed {st['seed']} gen {gen:4d} horizon {horizon:5.1f}s modes {len(modes)}  best J {J[ib]:9.3f}  "
+                f"median J {row['median_J']:9.3f}  best min-survival {best_surv:5.1f}s  "
+                f"{info['sim_s_per_wall_s']:.0f} sim-s/wall-s  wall {wall:.0f}s")
+            if best_surv >= res[ib]["total_s"] and st["stage"] < len(spec.horizons_s) - 1:
+                st["stage"] += 1
+                log(f"  seed {st['seed']} curriculum: horizon -> {spec.horizons_s[st['stage']]} s")
+            st["generation"] = gen
+            st["wall_s"] = wall
+            _write_outputs(dirs[i], st, calib)
+            (dirs[i] / "state.pkl").write_bytes(pickle.dumps(st))
+    return [st["best"] for st in states]
 
 
-def walk_config(spec: CalibSpec, cand: dict) -> dict:
+def walk_config(calib: Calibration, cand: dict) -> dict:
     """A candidate's config for ``walk``: the search-only overrides (e.g. the stall rule) undone."""
     d = copy.deepcopy(cand)
-    base = config_mod.load_dict(spec.base_config)
-    for k in spec.overrides:
-        config_mod.set_dotted(d, k, config_mod.get_dotted(base, k))
+    for k in calib.spec.overrides:
+        try:
+            config_mod.set_dotted(d, k, config_mod.get_dotted(calib.base, k))
+        except ConfigError:  # a key the base file leaves at its default
+            pass
     return d
 
 
-def _write_outputs(out: Path, st: dict, spec: CalibSpec) -> None:
+def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
     hist = st["history"]
     with open(out / "history.csv", "w", newline="") as fh:
         wr = csv.DictWriter(fh, fieldnames=list(hist[0]))
         wr.writeheader()
         wr.writerows(hist)
     best = st["best"]
-    header = (f"# Found by `mjx-walker calibrate` (seed {spec.seed}), generation {best['generation']}, "
+    header = (f"# Found by `mjx-walker calibrate` (seed {st['seed']}), generation {best['generation']}, "
               f"horizon {best['horizon_s']} s, J = {best['J']:.4f}.\n")
-    (out / "best.toml").write_text(header + config_mod.dumps_toml(walk_config(spec, best["config"])))
+    (out / "best.toml").write_text(header + config_mod.dumps_toml(walk_config(calib, best["config"])))
     (out / "best.json").write_text(json.dumps(jsonable({k: v for k, v in best.items() if k != "config"}),
                                               indent=2) + "\n")
-    try:
-        _plot_history(hist, out / "convergence.png")
-    except ImportError:  # an image without matplotlib: history.csv still holds every number
-        pass
+    if len(hist) % 5 == 0 or st["generation"] >= calib.spec.max_generations or not (out / "convergence.png").exists():
+        try:  # every 5 generations (history.csv holds every number)
+            _plot_history(hist, out / "convergence.png")
+        except ImportError:  # pragma: no cover - an image without matplotlib
+            pass
 
 
-def _protocol_spec(cfgs: list, seconds: float, settle_s: float, record_last_s: float) -> CalibSpec:
-    """A spec for plain evaluations (no search): the ``walk`` protocol of settle + counted seconds."""
-    return CalibSpec(base_config=Path("."), seed=0, population=len(cfgs), sigma0=0.1, max_generations=1,
-                     settle_s=settle_s, horizons_s=(seconds,), modes_from_horizon_s=0.0,
-                     record_last_s=record_last_s, record_interval_s=cfgs[0].sim.record_interval_s,
-                     overrides={}, targets={}, tolerances={}, w_survive=0.0, cap=0.0, params=())
+GAIT_BARS = {"cycle_s": (0.95, 1.05), "duty_factor": (0.56, 0.62), "speed_m_s": (1.27, 1.57),
+             "rms_hip": (0.0, 5.0), "rms_knee": (0.0, 5.0), "rms_ankle": (0.0, 5.0),
+             "grf_first": (0.9, 1.4), "grf_second": (0.9, 1.4), "touchdowns_r": (0.999, 1.001),
+             "touchdowns_l": (0.999, 1.001)}
+"""The gait bars an accepted walker meets in every mode (the default meets them): cycle 1.0 s +-5 %,
+duty 0.59 +-0.03, speed 1.42 +-0.15 m/s, joint RMS <= 5 deg, vertical GRF peaks 0.9-1.4 BW, one
+touchdown per stride of each foot."""
+
+
+def gait_bars(m: dict | None) -> dict:
+    """Each bar of :data:`GAIT_BARS` for one mode's metrics: {term: [value, passed]}."""
+    terms = gait_terms(m)
+    return {k: [terms[k], bool(np.isfinite(terms[k]) and lo <= terms[k] <= hi)] for k, (lo, hi) in GAIT_BARS.items()}
 
 
 def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_path: str | Path | None = None,
-                log=None) -> list[dict]:
+                log=None, progress=None) -> list[dict]:
     """All four reset modes of each config in one batched rollout (the ``walk`` protocol: settle without
     reset for ``settle_s``, switch the mode on, count ``seconds``); per-mode survival and gait metrics."""
+    if out_path is not None:
+        outputs.check_file_target(out_path)
     cfgs = [config_mod.load_config(p) for p in config_paths]
-    spec = _protocol_spec(cfgs, seconds, settle_s, record_last_s=min(seconds, 20.0))
-    results, info = evaluate(spec, cfgs, seconds, RESET_MODES, log=log, all_metrics=True, settle_s=settle_s)
-    out = [{"config": str(p), "seconds_counted": seconds, "settle_s": settle_s, "device": str(jax.devices()[0]),
-            "dtype": str(jnp.zeros(()).dtype), "survived_s": {m: r["t_survived"][m] - settle_s for m in RESET_MODES},
-            "outcome": r["outcome"], "metrics_by_mode": r["metrics_by_mode"], "sim_s_per_wall_s": info["sim_s_per_wall_s"]}
-           for p, r in zip(config_paths, results)]
+    w = walker.make_walker(cfgs[0])
+    jobs = [Job(c, m, settle_s, seconds, metrics=True) for c in cfgs for m in RESET_MODES]
+    for c in cfgs:
+        steps_of("--settle", settle_s, c.sim.dt_s)
+        steps_of("--seconds", seconds, c.sim.dt_s)
+    res, info = evaluate_jobs(w, jobs, min(seconds, 20.0), cfgs[0].sim.record_interval_s, progress=progress)
+    out = []
+    for ci, (pth, c) in enumerate(zip(config_paths, cfgs)):
+        rr = res[ci * 4:(ci + 1) * 4]
+        bars = {m: gait_bars(r.get("metrics")) for m, r in zip(RESET_MODES, rr)}
+        walked = all(r["outcome"] == "walking" for r in rr)
+        out.append({"config": str(pth), "seconds_counted": seconds, "settle_s": settle_s,
+                    "accepted": bool(walked and all(ok for b in bars.values() for _, ok in b.values())),
+                    "walked_all_modes": walked, "bars": bars,
+                    "device": str(jax.devices()[0]), "dtype": str(np.dtype(walker.native_dtype())),
+                    "survived_s": {m: r["t_survived"] - settle_s for m, r in zip(RESET_MODES, rr)},
+                    "outcome": {m: r["outcome"] for m, r in zip(RESET_MODES, rr)},
+                    "metrics_by_mode": {m: r.get("metrics") for m, r in zip(RESET_MODES, rr)},
+                    "sim_s_per_wall_s": info["sim_s_per_wall_s"]})
     if out_path is not None:
         Path(out_path).write_text(json.dumps(jsonable(out), indent=2) + "\n")
     return out
 
 
 def ablation(base_path: str | Path, calibrated_path: str | Path, seconds: float, settle_s: float,
-             out_path: str | Path | None = None, log=None) -> list[dict]:
+             out_path: str | Path | None = None, log=None, progress=None) -> list[dict]:
     """What each calibrated value changes: revert one value at a time to the base config's and measure
     time to fall in each reset mode (the ``walk`` protocol), all variants in one batched rollout.
 
+    Both configs are validated in full first (a base with a missing or unknown key is an error).
     Values that a search parameter changes together (e.g. F-bar and L-bar of a gain-preserving pair,
     or a muscle group's strength) are reverted together: keys sharing a muscle group are grouped by
     their common ratio to the base.
     """
-    base = config_mod.load_dict(base_path)
-    cal = config_mod.load_dict(calibrated_path)
+    if out_path is not None:
+        outputs.check_file_target(out_path)
+    base_cfg = config_mod.load_config(base_path)
+    cal_cfg = config_mod.load_config(calibrated_path)
+    base = config_mod.config_to_dict(base_cfg)
+    cal = config_mod.config_to_dict(cal_cfg)
 
     def flat(d, p=""):
         for k, v in d.items():
@@ -487,7 +607,11 @@ def ablation(base_path: str | Path, calibrated_path: str | Path, seconds: float,
                 yield p + k, v
 
     fb, fc = dict(flat(base)), dict(flat(cal))
-    changed = [k for k in fc if fc[k] != fb.get(k)]
+    changed = [k for k in fc if fc[k] != fb[k]]
+    model = [k for k in changed if body.is_model_key(k)]
+    if model:
+        raise ConfigError(f"ablate: the configs differ in compiled-model keys ({', '.join(model)}); they cannot share "
+                          "one batched rollout")
     groups: dict[str, list[str]] = {}
     for k in changed:
         if k.startswith("muscles.") and isinstance(fc[k], float) and fb[k]:
@@ -496,19 +620,24 @@ def ablation(base_path: str | Path, calibrated_path: str | Path, seconds: float,
             label = k
         groups.setdefault(label, []).append(k)
     variants = [("calibrated", [])] + [(", ".join(v), v) for v in groups.values()] + [("base", changed)]
-    cfgs, names = [], []
+    cfgs = []
     for name, keys in variants:
         d = copy.deepcopy(cal)
         for k in keys:
             config_mod.set_dotted(d, k, fb[k])
         cfgs.append(config_mod.config_from_dict(d))
-        names.append(name)
-    spec = _protocol_spec(cfgs, seconds, settle_s, record_last_s=min(seconds, 10.0))
-    results, _ = evaluate(spec, cfgs, seconds, RESET_MODES, log=log, settle_s=settle_s)
+    for c in cfgs[:1]:
+        steps_of("--settle", settle_s, c.sim.dt_s)
+        steps_of("--seconds", seconds, c.sim.dt_s)
+    w = walker.make_walker(cfgs[0])
+    jobs = [Job(c, m, settle_s, seconds) for c in cfgs for m in RESET_MODES]
+    res, _ = evaluate_jobs(w, jobs, 1.0, cfgs[0].sim.record_interval_s, progress=progress)
     rows = []
-    for name, (label, keys), r in zip(names, variants, results):
+    for vi, (name, keys) in enumerate(variants):
+        rr = res[vi * 4:(vi + 1) * 4]
         rows.append({"reverted": name, "values": {k: [fc[k], fb[k]] for k in keys},
-                     "walked_s": {m: r["t_survived"][m] for m in RESET_MODES}, "outcome": r["outcome"]})
+                     "walked_s": {m: r["t_survived"] for m, r in zip(RESET_MODES, rr)},
+                     "outcome": {m: r["outcome"] for m, r in zip(RESET_MODES, rr)}})
     if out_path is not None:
         Path(out_path).write_text(json.dumps(jsonable(rows), indent=2) + "\n")
     return rows

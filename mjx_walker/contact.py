@@ -6,25 +6,26 @@ A point receives force only while it is below the ground (z < 0):
   foot into the ground while it rises (the ground cannot pull).
 - horizontal: F_x = -k_x (x - x_0) - c_x dx/dt, where the anchor x_0 is the point's x at the step it
   first went below ground (the touchdown point). The anchor stays fixed while the point stays below
-  ground; there is no friction cone (the paper states none), so the point never slides past its
-  spring. When the point rises above ground its force drops to zero at once and the anchor is
-  forgotten; its next touchdown sets a new anchor.
+  ground. The paper states no friction limit, and by default there is none (``mu = 0``): the point
+  never slides past its spring. With ``mu > 0`` (``ground.mu``, beyond the paper) the horizontal
+  force is capped at mu F_z and the anchor slides with the point so that the capped force is what the
+  spring-damper gives (Coulomb sliding). When the point rises above ground its force drops to zero at
+  once and the anchor is forgotten; its next touchdown sets a new anchor.
 
 Foot contact for the controller (eqs. 6-7) is decided from the foot's total vertical force with
 hysteresis: a foot in the air lands when the force exceeds ``contact_on_N``; a foot on the ground
 leaves when it drops below ``contact_off_N``.
+
+A touchdown counts as a heel contact (a new stride) only after ``ground.min_swing_s`` in the air;
+other touchdowns are spurious (chatter, swing scuffing).
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
-MIN_SWING_S = 0.1
-"""A touchdown counts as a heel contact (a new stride) only after this long in the air (s); other
-touchdowns are spurious (chatter, swing scuffing). Used by the analysis and the steady-state snapshot."""
+from ._xp import namespace
 
 
-def point_forces(x, z, vx, vz, anchor, touching_prev, kx, cx, kz, cz):
+def point_forces(x, z, vx, vz, anchor, touching_prev, kx, cx, kz, cz, mu=0.0):
     """Ground force on each contact point.
 
     Args:
@@ -33,13 +34,23 @@ def point_forces(x, z, vx, vz, anchor, touching_prev, kx, cx, kz, cz):
       anchor: (...,) horizontal anchor x_0, m (meaningful where ``touching_prev``).
       touching_prev: (...,) bool, the point was below ground at the previous step.
       kx, cx, kz, cz: stiffness (N/m) and damping (N s/m) per point.
+      mu: Coulomb limit |F_x| <= mu F_z (0: no limit).
     Returns:
       (fx, fz, anchor, touching): forces in N, the updated anchor and below-ground flags.
     """
+    xp = namespace(x, z, vx, vz, anchor, kx, mu)
     touching = z < 0.0
-    anchor = jnp.where(touching & ~touching_prev, x, anchor)
-    fz = jnp.where(touching, jnp.maximum(0.0, -kz * z - cz * vz), 0.0)
-    fx = jnp.where(touching, -kx * (x - anchor) - cx * vx, 0.0)
+    anchor = xp.where(touching & ~touching_prev, x, anchor)
+    fz = xp.where(touching, xp.maximum(0.0, -kz * z - cz * vz), 0.0)
+    fx = xp.where(touching, -kx * (x - anchor) - cx * vx, 0.0)
+    limited = mu > 0
+    cap = mu * fz
+    slides = limited & (xp.abs(fx) > cap)
+    fx_cap = xp.clip(fx, -cap, cap)
+    # Sliding: move the anchor so that the spring-damper gives exactly the capped force here.
+    safe_kx = xp.where(kx > 0, kx, 1.0)
+    anchor = xp.where(slides & (kx > 0), x + (fx_cap + cx * vx) / safe_kx, anchor)
+    fx = xp.where(slides, fx_cap, fx)
     return fx, fz, anchor, touching
 
 
@@ -48,5 +59,13 @@ def foot_contact(fz_foot, in_contact_prev, on_N, off_N):
 
     Returns (in_contact, touchdown, liftoff), each bool of the shape of ``fz_foot``.
     """
-    in_contact = jnp.where(in_contact_prev, fz_foot > off_N, fz_foot > on_N)
+    in_contact = namespace(fz_foot).where(in_contact_prev, fz_foot > off_N, fz_foot > on_N)
     return in_contact, in_contact & ~in_contact_prev, ~in_contact & in_contact_prev
+
+
+def heel_contact(touchdown, last_liftoff, step, min_swing):
+    """A touchdown after at least ``min_swing`` steps in the air (or with no lift-off yet): a new stride.
+
+    ``last_liftoff`` is the step of the latest lift-off before this one (-1: none); (2,) bool out.
+    """
+    return touchdown & ((last_liftoff < 0) | (step - last_liftoff >= min_swing))

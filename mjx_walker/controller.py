@@ -7,15 +7,14 @@ reference joint angles at the leg's phase (``reference.desired_angles``).
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
 from . import muscles
+from ._xp import namespace
 
 
 def activation(L, L_dot, L_star, l_bar, kappa, sigma, v_max):
     """Eq. (5). L, L_dot, L_star: (..., 9) in m, m/s; returns (..., 9) in [0, 1]."""
     u = kappa * (L - L_star) / l_bar + sigma * L_dot / v_max
-    return jnp.clip(u, 0.0, 1.0)
+    return namespace(u).clip(u, 0.0, 1.0)
 
 
 def desired_length(theta_star, l_bar, arms, theta_bar):

@@ -9,11 +9,11 @@ positive, zero standing straight).
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
 
-from .config import MUSCLES, WalkerConfig
+from ._xp import namespace
 
+from .config import MUSCLES, WalkerConfig
 SIGN = np.array([-1.0 if m in ("IL", "VA", "TA", "RF") else 1.0 for m in MUSCLES])
 """sign_m of eq. (1): -1 for IL, VA, TA, RF; +1 for GM, BFS, SO, BFL, GC."""
 
@@ -42,12 +42,13 @@ def velocity(theta_dot, arms):
 
 def force_length(xi):
     """k(xi) of eq. (2); k(1) = 1 (to 3e-4, as printed in the paper)."""
-    return 0.32 + 0.71 * jnp.exp(-1.112 * (xi - 1.0)) * jnp.sin(3.722 * (xi - 0.656))
+    xp = namespace(xi)
+    return 0.32 + 0.71 * xp.exp(-1.112 * (xi - 1.0)) * xp.sin(3.722 * (xi - 0.656))
 
 
 def force_velocity(eta):
     """h(eta) of eq. (2); h(0) = 1, lengthening (eta > 0) raises the force."""
-    return 1.0 + jnp.tanh(3.0 * eta)
+    return 1.0 + namespace(eta).tanh(3.0 * eta)
 
 
 def force(a, L, L_dot, f_max, l_bar, k_pe, c_pd, v_max):
@@ -63,7 +64,7 @@ def force(a, L, L_dot, f_max, l_bar, k_pe, c_pd, v_max):
     eta = L_dot / v_max
     f_ce = f_max * force_length(xi) * force_velocity(eta) * a
     f_pd = c_pd * L_dot
-    f_pe = k_pe * (jnp.exp(PE_EXPONENT_PER_M * (L - l_bar)) - 1.0)
+    f_pe = k_pe * (namespace(L, l_bar).exp(PE_EXPONENT_PER_M * (L - l_bar)) - 1.0)
     return f_ce + f_pd + f_pe
 
 

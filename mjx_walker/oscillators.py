@@ -9,19 +9,21 @@ phi_hat = phi. All phases are kept in [0, 2 pi).
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+import math
 
-TWO_PI = 2.0 * jnp.pi
+from ._xp import namespace
+
+TWO_PI = 2.0 * math.pi
 
 
 def wrap(a):
     """Angle difference wrapped to [-pi, pi)."""
-    return (a + jnp.pi) % TWO_PI - jnp.pi
+    return (a + math.pi) % TWO_PI - math.pi
 
 
 def coupling(phi, omega, k_delta):
     """Right-hand side of eq. (4) for both legs: omega - K_Delta sin(phi_i - phi_j - pi)."""
-    return omega - k_delta * jnp.sin(phi - phi[..., ::-1] - jnp.pi)
+    return omega - k_delta * namespace(phi).sin(phi - phi[..., ::-1] - math.pi)
 
 
 def step(phi, phi_hat, touchdown, liftoff, reset_contact, reset_off, omega, k_delta, k_hat,
@@ -36,13 +38,14 @@ def step(phi, phi_hat, touchdown, liftoff, reset_contact, reset_off, omega, k_de
     Returns:
       (phi, phi_hat) after the step.
     """
+    xp = namespace(phi, phi_hat, touchdown, reset_contact, omega)
     any_reset = reset_contact | reset_off
     hat = phi_hat + dt * coupling(phi_hat, omega, k_delta)
     # The Dirac terms of eq. (6): an instantaneous jump of phi_hat to phi_cont / phi_off.
-    hat = jnp.where(touchdown & reset_contact, phi_cont, hat)
-    hat = jnp.where(liftoff & reset_off, phi_off, hat)
-    k = jnp.where(any_reset, k_hat, 0.0)
+    hat = xp.where(touchdown & reset_contact, phi_cont, hat)
+    hat = xp.where(liftoff & reset_off, phi_off, hat)
+    k = xp.where(any_reset, k_hat, 0.0)
     new = phi + dt * (coupling(phi, omega, k_delta) - k * wrap(phi - phi_hat))
     new = new % TWO_PI
-    hat = jnp.where(any_reset, hat % TWO_PI, new)
+    hat = xp.where(any_reset, hat % TWO_PI, new)
     return new, hat

@@ -293,3 +293,164 @@ def fig4_comparison(traj: dict, metrics: dict, path) -> None:
                  f"(Winter TO {100 * reference.winter_duty_factor():.1f} %)", fontsize=13)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------
+# Fig. 5: stability limits from a sweep's results
+# ------------------------------------------------------------------------------------------------
+
+MODE_TITLES = {"none": "without phase reset", "contact": "phase reset at foot contact",
+               "off": "phase reset at foot-off", "both": "phase reset at contact and foot-off"}
+
+
+def _series(ds) -> list[dict]:
+    """The (config, axis values) combinations of a results Dataset, each a selection dict."""
+    dims = [d for d in ds["outcome"].dims if d not in ("mode", "timing_pct", "magnitude_N")]
+    out = []
+    for idx in np.ndindex(*[ds.sizes[d] for d in dims]):
+        out.append({d: ds[d].values[i] for d, i in zip(dims, idx)})
+    return out
+
+
+def _label(sel: dict, n_configs: int) -> str:
+    parts = []
+    for k, v in sel.items():
+        if k == "config":
+            if n_configs > 1:
+                parts.append(str(v))
+        else:
+            parts.append(f"{k} = {float(v):g}")
+    return ", ".join(parts)
+
+
+def fig5(ds, path) -> None:
+    """Paper Fig. 5: per reset mode, the stable region between the backward (lower) and forward (upper)
+    limits against push timing. No-reset limits drawn faintly in the other panels; non-contiguous
+    survived sets (x) and limits at the edge of the grid (^, v) marked. Reads the results only."""
+    from .results import boundaries
+
+    rows = boundaries(ds)
+    modes = [str(m) for m in ds["mode"].values]
+    series = _series(ds)
+    n_cfg = ds.sizes["config"]
+    shown = series[:10]
+    ncol = 2 if len(modes) > 1 else 1
+    nrow = int(np.ceil(len(modes) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.6 * nrow), squeeze=False, sharex=True, sharey=True)
+    colors = plt.cm.viridis(np.linspace(0, 0.9, len(shown))) if len(shown) > 1 else ["C0"]
+
+    def pick(sel, mode):
+        rr = [r for r in rows if r["mode"] == mode and all(r[k] == (v.item() if hasattr(v, "item") else v)
+                                                             for k, v in sel.items())]
+        rr.sort(key=lambda r: r["timing_pct"])
+        return rr
+
+    for k, mode in enumerate(modes):
+        ax = axes[k // ncol][k % ncol]
+        for si, sel in enumerate(shown):
+            rr = pick(sel, mode)
+            t = np.array([r["timing_pct"] for r in rr])
+            lo = np.array([r["lower_N"] for r in rr], float)
+            up = np.array([r["upper_N"] for r in rr], float)
+            c = colors[si]
+            if len(shown) == 1:
+                ax.fill_between(t, lo, up, color=c, alpha=0.3, lw=0, label="keeps walking")
+            ax.plot(t, up, "-", color=c, lw=1.4, label=_label(sel, n_cfg) or None)
+            ax.plot(t, lo, "-", color=c, lw=1.4)
+            nc = np.array([not (r["lower_contiguous"] and r["upper_contiguous"]) for r in rr])
+            if nc.any():
+                ax.plot(t[nc], np.zeros(nc.sum()), "x", color="C3", ms=5,
+                        label="survived set not contiguous" if si == 0 else None)
+            ub = np.array([not r["upper_bracketed"] for r in rr])
+            lb = np.array([not r["lower_bracketed"] for r in rr])
+            if ub.any():
+                ax.plot(t[ub], up[ub], "^", color="C1", ms=4, label="limit at grid edge" if si == 0 else None)
+            if lb.any():
+                ax.plot(t[lb], lo[lb], "v", color="C1", ms=4)
+            if mode != "none" and "none" in modes and len(shown) == 1:
+                rn = pick(sel, "none")
+                ax.plot([r["timing_pct"] for r in rn], [r["upper_N"] for r in rn], "--", color="0.5", lw=0.9,
+                        label="without reset")
+                ax.plot([r["timing_pct"] for r in rn], [r["lower_N"] for r in rn], "--", color="0.5", lw=0.9)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_title(f"{chr(65 + k)}: {MODE_TITLES.get(mode, mode)}", fontsize=10)
+        if k // ncol == nrow - 1:
+            ax.set_xlabel("push onset (% of gait cycle after right heel contact)")
+        if k % ncol == 0:
+            ax.set_ylabel("push force (N)")
+        ax.set_xlim(0, 100)
+    axes[0][0].legend(fontsize=7, loc="lower right")
+    for k in range(len(modes), nrow * ncol):
+        axes[k // ncol][k % ncol].set_visible(False)
+    title = ds.attrs.get("title", "")
+    more = f" (first {len(shown)} of {len(series)} series)" if len(series) > len(shown) else ""
+    fig.suptitle(f"{title}{more}\n{ds.attrs.get('dtype', '')}, {ds.attrs.get('device', '')}, horizon "
+                 f"{float(ds.attrs.get('horizon_s', np.nan)):g} s after the push", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------
+# Fig. 6: responses to single pushes
+# ------------------------------------------------------------------------------------------------
+
+def _stick(ax, pts: np.ndarray, color, lw=0.8, alpha=1.0) -> None:
+    """One stick figure from (10, 2) points in :data:`mjx_walker.walker.POINTS` order."""
+    hat_top, hip = pts[0], pts[1]
+    ax.plot([hip[0], hat_top[0]], [hip[1], hat_top[1]], color=color, lw=lw * 1.8, alpha=alpha)
+    for leg in range(2):
+        knee, ankle, heel, toe = pts[2 + 4 * leg: 6 + 4 * leg]
+        c = color if leg == 0 else "0.6"
+        ax.plot([hip[0], knee[0], ankle[0], heel[0], toe[0], ankle[0]],
+                [hip[1], knee[1], ankle[1], heel[1], toe[1], ankle[1]], color=c, lw=lw, alpha=alpha)
+
+
+def fig6(z: dict, doc: dict, path) -> None:
+    """Paper Fig. 6: for each pushed case, a stick diagram around the push (every 0.1 s; the right leg
+    dark) and below it the right-foot contact times as vertical bars, pushed under unpushed, with the
+    push window marked. Reads ``response.npz`` / ``response.json`` only."""
+    t = np.asarray(z["t"])
+    cases = doc["cases"]
+    n = len(cases)
+    fig, axes = plt.subplots(2, n, figsize=(6.5 * n, 5.6), squeeze=False,
+                             gridspec_kw={"height_ratios": [2.2, 1.0]})
+    every = max(1, int(round(0.1 / float(t[1] - t[0]))))
+    for j, c in enumerate(cases):
+        i = j + 1
+        t_on, dur = c["onset_s"], c["duration_s"]
+        ax = axes[0][j]
+        sel = np.flatnonzero((t >= t_on - 0.5) & (t <= t_on + 2.5))[::every]
+        pts = np.asarray(z["points"])[i]
+        for k in sel:
+            pushing = t_on <= t[k] < t_on + dur
+            _stick(ax, pts[k], "C3" if pushing else "k", lw=0.7, alpha=0.9)
+        k0 = int(np.argmin(np.abs(t - t_on)))
+        x0, y0 = pts[k0, 1]
+        arrow = 0.25 * np.sign(c["magnitude_N"])
+        ax.annotate("", xy=(x0 + arrow, y0 + 0.35), xytext=(x0, y0 + 0.35),
+                    arrowprops=dict(arrowstyle="->", color="C3", lw=2))
+        ax.set_aspect("equal")
+        ax.set_ylim(-0.05, 1.45)
+        ax.set_title(f"{chr(66 + j)}: {c['magnitude_N']:+g} N at {c['timing_pct']:g} % ({doc['reset']} reset): "
+                     f"{c['outcome']}", fontsize=10)
+        ax.set_xlabel("x (m)")
+        ax2 = axes[1][j]
+        lo, hi = t_on - 1.5, t_on + 6.0
+        for row, (times, label) in enumerate(((c["unpushed_contact_times_s"], "unpushed"),
+                                              (c["contact_times_s"], "pushed"))):
+            tt = [x for x in times if lo <= x <= hi]
+            ax2.vlines(tt, 1 - row - 0.4, 1 - row + 0.4, color="k" if row == 0 else "C0", lw=2)
+        ax2.axvspan(t_on, t_on + dur, color="C3", alpha=0.3, label="push")
+        ax2.set_yticks([1, 0], ["unpushed", "pushed"])
+        ax2.set_xlim(lo, hi)
+        ax2.set_ylim(-0.7, 1.7)
+        ax2.set_xlabel("time from the steady heel contact (s)")
+        shifts = ", ".join(f"{1000 * s:+.0f}" for s in c["contact_shift_s"][:4])
+        ax2.set_title(f"right heel contacts; shift vs unpushed (ms): {shifts}", fontsize=9)
+        ax2.legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"Response to a push ({doc['dtype']}, {doc['device']}; cycle {doc['steady']['cycle_s']:.3f} s)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -6,7 +6,15 @@ unless it asks otherwise; the default config is read from the repository's ``con
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
+
+# One XLA compilation cache for the whole test session (subprocesses inherit it): identical programs
+# (the same walker chunk in several tests and CLI runs) compile once.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="mjx-walker-xla-cache-"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import jax
 
@@ -14,7 +22,7 @@ jax.config.update("jax_enable_x64", True)
 
 import pytest  # noqa: E402
 
-from mjx_walker import config, model  # noqa: E402
+from mjx_walker import config, walker  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / "configs" / "default.toml"
@@ -35,12 +43,12 @@ def cfg() -> config.WalkerConfig:
 
 
 @pytest.fixture(scope="session")
-def walker(cfg) -> model.Walker:
-    """The free (floating-base) walker built from the default config."""
-    return model.make_walker(cfg)
+def w(cfg) -> walker.Walker:
+    """The free (floating-base) walker built from the substitute config."""
+    return walker.make_walker(cfg)
 
 
 @pytest.fixture(scope="session")
-def params(cfg) -> model.WalkerParams:
+def params(cfg):
     """Default numeric parameters (float64, reset mode 'none')."""
-    return model.params_from_config(cfg)
+    return walker.params_from_config(cfg)

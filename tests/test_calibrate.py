@@ -40,7 +40,7 @@ def test_spec_errors_name_the_field(tmp_path):
         calibrate.load_spec(tmp_path / "t.toml")
     bad = CALIB.read_text().replace("population = 512", "population = 2")
     (tmp_path / "b.toml").write_text(bad.replace('"substitute_gains.toml"', f'"{ROOT / "configs" / "substitute_gains.toml"}"'))
-    with pytest.raises(ConfigError, match="population = 2: allowed range"):
+    with pytest.raises(ConfigError, match=r"population = 2: must be an integer in \[4, 100000\]"):
         calibrate.load_spec(tmp_path / "b.toml")
     p = _write(tmp_path, '\n[[param]]\nkey = "muscles.SO.f_maxN"\nkind = "scale"\nlo = 0.5\nhi = 2.0\n')
     with pytest.raises(ConfigError, match="f_maxN"):
@@ -112,5 +112,39 @@ def test_model_sections_cannot_be_searched(tmp_path):
     spec = calibrate.load_spec(CALIB)
     a = config.load_config(spec.base_config)
     b = config.load_config(spec.base_config, {"body.thigh_length_m": 0.35})
+    from mjx_walker import walker
     with pytest.raises(ConfigError, match="share the body, joints and sim"):
-        calibrate.evaluate(spec, [a, b], 0.01, ("none",), compiled=calibrate.compile_batch(a, 0.005))
+        calibrate.evaluate_jobs(walker.make_walker(a), [calibrate.Job(a, "none", 0.0, 0.01),
+                                                        calibrate.Job(b, "none", 0.0, 0.01)], 1.0, 0.005)
+
+
+def test_several_seeds_share_one_batch_and_keep_their_own_outputs(tmp_path):
+    """--seeds: independent searches (each its own folder, history and best config) in one rollout per
+    generation; different seeds sample different candidates."""
+    text = (CALIB.read_text()
+            .replace('base_config = "substitute_gains.toml"', f'base_config = "{ROOT / "configs" / "substitute_gains.toml"}"')
+            .replace("population = 512", "population = 4").replace("max_generations = 60", "max_generations = 1")
+            .replace("horizons_s = [3.0, 6.0, 12.0, 20.0, 30.0, 60.0]", "horizons_s = [0.3]")
+            .replace("settle_s = 5.0", "settle_s = 0.1").replace("record_last_s = 10.0", "record_last_s = 1.0"))
+    p = tmp_path / "tiny.toml"
+    p.write_text(text)
+    best = calibrate.calibrate(p, tmp_path / "run", seeds=[1, 2], log=lambda m: None)
+    assert len(best) == 2
+    for k in (1, 2):
+        d = tmp_path / "run" / f"seed-{k}"
+        assert (d / "best.toml").is_file() and (d / "history.csv").is_file() and (d / "state.pkl").is_file()
+    assert best[0]["u"] != best[1]["u"]
+    with pytest.raises(ConfigError, match="--seeds"):
+        calibrate.parse_seeds("3-1", 0)
+    assert calibrate.parse_seeds("1-3,7", 0) == [1, 2, 3, 7]
+
+
+def test_robust_spec_pushes_are_cases_of_the_batch():
+    """The robust walker's spec adds the paper's two Fig. 6 pushes as constraints (both resets, 30 %)."""
+    spec = calibrate.load_spec(ROOT / "configs" / "calibrate_robust.toml")
+    pushes = [(q.mode, q.magnitude_N, q.timing_pct, q.duration_s) for q in spec.spec.push]
+    assert pushes == [("both", -140.0, 30.0, 0.1), ("both", 60.0, 30.0, 0.1)]
+    res = {"t_survived": {"none": 10.0}, "total_s": 10.0, "metrics": None}
+    j_ok = calibrate.objective(spec, dict(res, push_frac=[1.0, 1.0]), ("none",))
+    j_fell = calibrate.objective(spec, dict(res, push_frac=[0.2, 1.0]), ("none",))
+    assert j_fell - j_ok == pytest.approx(spec.spec.objective.w_push * 0.8)

@@ -96,11 +96,11 @@ def test_set_dotted_rejects_unknown_keys(data):
 
 
 @pytest.mark.parametrize("key,value,fragment", [
-    ("controller.kappa", -1, "controller.kappa = -1.0: allowed range is [0, 10000.0]"),
-    ("sim.dt_s", 0, "sim.dt_s = 0.0: allowed range is (1e-05, 0.005] s"),
+    ("controller.kappa", -1, "controller.kappa = -1: allowed range is [0, 10000]"),
+    ("sim.dt_s", 0, "sim.dt_s = 0: allowed range is (1e-05, 0.005] s"),
     ("body.mass_kg", 500.0, "body.mass_kg = 500.0: allowed range is [10, 200] kg"),
-    ("cpg.duty_factor", 0.0, "cpg.duty_factor = 0.0: allowed range is (0, 1]"),
-    ("muscles.GC.f_max_N", 0.0, "muscles.GC.f_max_N = 0.0: allowed range is (0, 100000.0] N"),
+    ("cpg.duty_factor", 0.0, "cpg.duty_factor = 0.0: allowed range is (0, 1)"),
+    ("muscles.GC.f_max_N", 0.0, "muscles.GC.f_max_N = 0.0: allowed range is (0, 100000] N"),
 ])
 def test_out_of_range_names_field_and_range(data, key, value, fragment):
     """A value outside its range is an error naming the field, the value and the allowed range (not clamped)."""
@@ -117,8 +117,8 @@ def test_boundary_values_accepted(data):
 @pytest.mark.parametrize("override,fragment", [
     ("controller.kappa=-1", "controller.kappa"),
     ("sim.dt_s=0", "sim.dt_s"),
-    ("sim.dt_s=inf", "must be finite"),
-    ("body.mass_kg=nan", "must be finite"),
+    ("sim.dt_s=inf", "must be a finite number"),
+    ("body.mass_kg=nan", "must be a finite number"),
 ])
 def test_parse_override_then_validate(data, override, fragment):
     """`KEY=VALUE` overrides are parsed as TOML values and validated like the file."""
@@ -167,7 +167,11 @@ def test_missing_table_raises(data):
 ])
 def test_wrong_type_raises(data, key, value, fragment):
     """A value of the wrong type (string for a number, bool, non-integer, unknown choice) is an error."""
-    config.set_dotted(data, key, value)
+    *path, leaf = key.split(".")
+    node = data
+    for part in path:
+        node = node[part]
+    node[leaf] = value  # as written in a file (set_dotted itself refuses a value for a table)
     msg = _error(data)
     assert fragment in msg
     assert key in msg or key in fragment

@@ -1,0 +1,452 @@
+"""The batched engine: every command's rollouts (walk, modes, ablate, calibrate, sweep, response, bench).
+
+Cases are pytrees with a leading case axis: parameters :class:`~mjx_walker.state.WalkerParams` and
+states :class:`~mjx_walker.state.State`. :func:`rollout` advances them as a host loop over jitted
+chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap(step)`` inside a
+``lax.fori_loop`` (or a ``lax.scan`` when samples are recorded). Between chunks it can
+
+- stop: every case has ended (a latched outcome or its own ``stop_step``); ended cases are frozen;
+- record: a :class:`Recorder` says what to sample every ``every`` steps (``None``: nothing, the sweeps'
+  summaries live in the state's tally);
+- snapshot: keep each case's state at its latest right heel contact (the steady state later runs
+  start from);
+- compact (``compact=True``): gather the cases still running into a smaller batch (sizes halve, so at
+  most log2(B) shapes are compiled) so ended cases cost nothing further;
+- checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
+  SIGTERM; ``rollout(..., resume=path)`` continues from it and ends with the same arrays as an
+  uninterrupted run (same chunks, same batch shapes, same lanes);
+- report progress (:mod:`mjx_walker.progress`).
+
+The case axis is sharded over all local devices with ``jax.sharding`` (one device: no sharding);
+batches are padded to a multiple of the device count. On CPU, a program that still calls LAPACK
+(``sim.jacobian = "dense"``) is run in blocks of at most :data:`CPU_SAFE_BLOCK` cases: jaxlib 0.10's
+batched LAPACK kernels block the XLA intra-op thread pool they run on and deadlock large batches
+(README, "CPU hang").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import signal
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import walker
+from .state import State, WalkerParams, done
+from .step import step as step_fn
+
+CPU_SAFE_BLOCK = 256
+"""Cases per call on CPU when the program contains LAPACK custom calls (measured safe; 1024 hangs)."""
+MIN_BUCKET = {"cpu": 64, "gpu": 1024}
+"""Compaction never shrinks a batch below this many cases: below it a step costs the same wall time
+(a GPU step is launch-bound under ~1000 cases: 5.6 M steps/s at 1,024 cases vs 6.7 k at 1 on an H200),
+so a smaller batch would only cost another compile."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Recorder:
+    """What a rollout samples: ``fn(w, p, s) -> pytree`` every ``every`` steps.
+
+    Only chunks that end after ``from_step`` (absolute step of the first case) are kept, and only the
+    cases ``cases`` (indices into the batch; None: all) come back to the host.
+    """
+
+    every: int
+    fn: Callable[[walker.Walker, WalkerParams, State], Any]
+    from_step: int = 0
+    cases: Any = None
+
+
+def lean_sample(w: walker.Walker, p: WalkerParams, s: State) -> dict:
+    """Enough for gait metrics: positions, phases, forces, contact bookkeeping, outcome."""
+    return dict(step=s.step, qpos=s.qpos, phi=s.phi, phi_hat=s.phi_hat, grf=s.grf, in_contact=s.in_contact,
+                outcome=s.outcome, n_touchdown=s.n_touchdown, n_liftoff=s.n_liftoff,
+                last_touchdown=s.last_touchdown, last_liftoff=s.last_liftoff)
+
+
+def full_sample(w: walker.Walker, p: WalkerParams, s: State) -> dict:
+    """Everything the ``walk`` outputs need: the lean sample plus qvel, activations and stick points."""
+    return dict(lean_sample(w, p, s), qvel=s.qvel, act=s.act, points=walker.stick_points(w, p, s.qpos))
+
+
+def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, snapshot: bool = False,
+               unroll: int = 1):
+    """``(p, s, snap) -> (s, snap, records)`` for a batch: ``chunk_steps`` steps of every case.
+
+    Records have shape (batch, chunk_steps / every, ...). ``snap`` is updated to the state just after
+    every right heel contact when ``snapshot`` (else passed through, may be None).
+    """
+    if recorder is not None and chunk_steps % recorder.every:
+        raise ValueError(f"chunk of {chunk_steps} steps is not a multiple of the record interval {recorder.every}")
+
+    def one(p, s, snap):
+        s = step_fn(w, p, s)
+        if snapshot:
+            hc = s.last_hc[0] == s.step - 1
+            snap = jax.tree_util.tree_map(lambda a, b: jnp.where(hc, a, b), s, snap)
+        return s, snap
+
+    vone = jax.vmap(one)
+
+    def chunk(p, s, snap):
+        if recorder is None:
+            s, snap = jax.lax.fori_loop(0, chunk_steps, lambda i, c: vone(p, *c), (s, snap), unroll=unroll)
+            return s, snap, None
+
+        def outer(c, _):
+            c = jax.lax.fori_loop(0, recorder.every, lambda i, c: vone(p, *c), c, unroll=min(unroll, recorder.every))
+            return c, jax.vmap(lambda q, x: recorder.fn(w, q, x))(p, c[0])
+
+        (s, snap), rec = jax.lax.scan(outer, (s, snap), None, length=chunk_steps // recorder.every)
+        return s, snap, jax.tree_util.tree_map(lambda r: jnp.swapaxes(r, 0, 1), rec)
+
+    return chunk
+
+
+@dataclasses.dataclass
+class RolloutResult:
+    """Host (numpy) results of :func:`rollout`, in the input's case order.
+
+    Attributes:
+      state: final :class:`State` (case axis first); snapshot: state at each case's latest right heel
+        contact (or None); records: dict of arrays (case, sample, ...) or None; info: timings and counts
+        (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``steps_computed`` (case-steps the device
+        stepped, padding and frozen cases included), ``steps_decided`` (case-steps the cases needed),
+        ``batch_sizes``, ``devices``, ``blocks``, ``interrupted``).
+    """
+
+    state: Any
+    snapshot: Any
+    records: dict | None
+    info: dict
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def _leading(x) -> bool:
+    return hasattr(x, "shape") and len(x.shape) >= 1
+
+
+def _take(tree, idx):
+    return jax.tree_util.tree_map(lambda x: x[idx], tree)
+
+
+def _pad_to(n: int, multiple: int) -> int:
+    return int(math.ceil(n / multiple) * multiple)
+
+
+def _bucket_sizes(B: int, n_dev: int, min_bucket: int) -> list[int]:
+    sizes = [B]
+    while sizes[-1] // 2 >= max(min_bucket, 1):
+        sizes.append(_pad_to(sizes[-1] // 2, n_dev))
+    return sorted(set(sizes), reverse=True)
+
+
+class _Devices:
+    """Placement of case-axis arrays over the local devices (no-op for one device)."""
+
+    def __init__(self, devices=None):
+        self.devices = list(devices) if devices is not None else jax.local_devices()
+        self.n = len(self.devices)
+        self.mesh = Mesh(np.array(self.devices), ("cases",)) if self.n > 1 else None
+
+    def put(self, tree):
+        if self.mesh is None:
+            return jax.device_put(tree, self.devices[0])
+        sh = NamedSharding(self.mesh, PartitionSpec("cases"))
+        rep = NamedSharding(self.mesh, PartitionSpec())
+        def one(x):
+            if getattr(x, "size", 1) == 0:  # an empty array keeps a replicated layout through jax ops
+                x = np.zeros(np.shape(x), np.asarray(x).dtype) if not isinstance(x, np.ndarray) else x
+            return jax.device_put(x, sh if _leading(x) else rep)
+        return jax.tree_util.tree_map(one, tree)
+
+    def fix(self, tree):
+        """Re-place the (empty) leaves a compiled chunk returned replicated, so the next call matches."""
+        if self.mesh is None or tree is None:
+            return tree
+        return jax.tree_util.tree_map(lambda x: self.put(x) if getattr(x, "size", 1) == 0 else x, tree)
+
+
+def _has_lapack(lowered) -> bool:
+    try:
+        text = lowered.as_text()
+    except Exception:  # pragma: no cover - a lowering without text: assume the worst
+        return True
+    return "lapack" in text
+
+
+def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int,
+            recorder: Recorder | None = None, snapshot: bool = False, compact: bool = False,
+            progress=None, checkpoint: str | Path | None = None, checkpoint_s: float = 30.0,
+            resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
+            stop_when_done: bool = True, interrupt_after_chunks: int | None = None,
+            min_bucket: int | None = None, unroll: int = 1) -> RolloutResult:
+    """Advance a batch of cases by up to ``steps`` steps (see module docstring).
+
+    Args:
+      w: the compiled walker every case shares; p, s: batched parameters and states (case axis first).
+      steps: steps to run at most (rounded up to whole chunks; cases stop at their own ``stop_step``).
+      chunk_steps: steps per jitted call.
+      recorder: what to sample (None: nothing); snapshot: keep the latest right-heel-contact state.
+      compact: shrink the batch to the cases still running between chunks (not with a recorder).
+      progress: ``callable(info_dict)`` after every chunk (see :class:`mjx_walker.progress.Bar`).
+      checkpoint: file to save the batch to (and to resume from with ``resume``); ``fingerprint``
+        must match on resume (it names the inputs that produced the saved batch).
+      max_block: at most this many cases per call (None: all; on CPU with LAPACK calls: 256).
+      devices: devices to shard the case axis over (default: all local devices).
+      min_bucket: compaction never shrinks the batch below this many cases (default: :data:`MIN_BUCKET`).
+      unroll: steps per iteration of the device loop (``lax.fori_loop(unroll=...)``).
+      interrupt_after_chunks: for tests, raise KeyboardInterrupt after this many chunks.
+    Returns:
+      :class:`RolloutResult`.
+    """
+    if recorder is not None and (compact or checkpoint is not None):
+        raise ValueError("recorded rollouts are neither compacted nor checkpointed")
+    t_wall = time.perf_counter()
+    dev = _Devices(devices)
+    B = int(np.shape(s.step)[0])
+    Bp = _pad_to(B, dev.n)
+    # The whole batch lives on the host; only the current bucket (the cases still running) is on the
+    # device. Compaction and checkpoints are numpy gathers and scatters (no device-side recompiles).
+    host_p = jax.tree_util.tree_map(np.asarray, jax.device_get(p))
+    host_s = jax.tree_util.tree_map(lambda x: np.array(x, copy=True), jax.device_get(s))
+    if Bp != B:  # pad with copies of the last case (their results are dropped)
+        pad = np.concatenate([np.arange(B), np.full(Bp - B, B - 1)])
+        host_p, host_s = _take(host_p, pad), _take(host_s, pad)
+    host_snap = jax.tree_util.tree_map(lambda x: np.array(x, copy=True), host_s) if snapshot else None
+    n_chunks = int(math.ceil(steps / chunk_steps))
+    start_step = np.asarray(host_s.step).astype(np.int64)
+    stop_step = np.minimum(np.asarray(host_p.stop_step).astype(np.int64), start_step + n_chunks * chunk_steps)
+    need = np.maximum(stop_step - start_step, 0)
+    cur_idx = np.arange(Bp)
+    n_valid = Bp  # rows of the current bucket that are real cases (the rest: filler copies)
+    k0 = 0
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    if resume and ckpt is not None and ckpt.is_file():
+        saved = _load_checkpoint(ckpt, fingerprint, host_s, snapshot)
+        host_s, host_snap = saved["state"], saved["snapshot"]
+        cur_idx, k0, n_valid = saved["cur_idx"], saved["chunk"], saved["n_valid"]
+    jitted = jax.jit(make_chunk(w, chunk_steps, recorder, snapshot, unroll))
+    compiled: dict[int, Any] = {}
+    info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
+            "devices": [str(d) for d in dev.devices], "blocks": 1, "interrupted": False, "resumed_at_chunk": k0,
+            "transfer_s": 0.0}
+    cpu = dev.devices[0].platform == "cpu"
+
+    def get_fn(pb, sb, snb):
+        n = int(np.shape(sb.step)[0])
+        if n not in compiled:
+            t0 = time.perf_counter()
+            lowered = jitted.lower(pb, sb, snb)
+            fn = lowered.compile()
+            info["compile_s"] += time.perf_counter() - t0
+            compiled[n] = (fn, cpu and _has_lapack(lowered))
+        return compiled[n]
+
+    def run_chunk(pb, sb, snb):
+        n = int(np.shape(sb.step)[0])
+        block = max_block
+        if block is None and cpu and n > CPU_SAFE_BLOCK:
+            # Lower once at full size only to learn whether LAPACK is in the program.
+            fn, lapack = get_fn(pb, sb, snb)
+            if not lapack:
+                return fn(pb, sb, snb)
+            block = CPU_SAFE_BLOCK
+        if block is None or n <= block:
+            return get_fn(pb, sb, snb)[0](pb, sb, snb)
+        block = _pad_to(block, dev.n)
+        info["blocks"] = max(info["blocks"], int(math.ceil(n / block)))
+        outs = []
+        for a in range(0, n, block):
+            idx = np.arange(a, a + block).clip(max=n - 1)
+            bp_, bs_, bsn_ = dev.put(_take(pb, idx)), dev.put(_take(sb, idx)), \
+                (dev.put(_take(snb, idx)) if snb is not None else None)
+            outs.append(get_fn(bp_, bs_, bsn_)[0](bp_, bs_, bsn_))
+        keep = lambda parts: jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n], *parts)
+        return keep([o[0] for o in outs]), (keep([o[1] for o in outs]) if snb is not None else None), \
+            (keep([o[2] for o in outs]) if outs[0][2] is not None else None)
+
+    def upload():
+        t0 = time.perf_counter()
+        out = (dev.put(_take(host_p, cur_idx)), dev.put(_take(host_s, cur_idx)),
+               dev.put(_take(host_snap, cur_idx)) if snapshot else None)
+        info["transfer_s"] += time.perf_counter() - t0
+        return out
+
+    def scatter_back():
+        t0 = time.perf_counter()
+        valid = cur_idx[:n_valid]
+        for full, part in ((host_s, bs), (host_snap, bsn)):
+            if full is None:
+                continue
+            for f, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(jax.device_get(part))):
+                f[valid] = np.asarray(b)[:n_valid]
+        info["transfer_s"] += time.perf_counter() - t0
+
+    bp, bs, bsn = upload()
+    records = []
+    last_ckpt = time.perf_counter()
+    if min_bucket is None:
+        min_bucket = MIN_BUCKET["cpu" if cpu else "gpu"]
+    sizes = _bucket_sizes(Bp, dev.n, min_bucket)
+    interrupted = False
+    old_handler = None
+    if ckpt is not None:  # a kill (SIGTERM) is handled like Ctrl-C: save, then stop
+        def _term(signum, frame):
+            raise KeyboardInterrupt
+        try:
+            old_handler = signal.signal(signal.SIGTERM, _term)
+        except ValueError:  # not the main thread
+            old_handler = None
+    k = k0
+    try:
+        while k < n_chunks:
+            t0, c0 = time.perf_counter(), info["compile_s"]
+            bs, bsn, rec = run_chunk(bp, bs, bsn)
+            bs, bsn = dev.fix(bs), dev.fix(bsn)
+            ended = np.asarray(done(bp, bs))  # waits for the chunk
+            info["run_s"] += time.perf_counter() - t0 - (info["compile_s"] - c0)  # compile is timed apart
+            k += 1
+            info["chunks"] += 1
+            info["steps_computed"] += int(np.shape(bs.step)[0]) * chunk_steps
+            info["batch_sizes"].append(int(np.shape(bs.step)[0]))
+            if rec is not None and k * chunk_steps + int(start_step[0]) > recorder.from_step:
+                if recorder.cases is not None:
+                    rec = _take(rec, np.asarray(recorder.cases))
+                records.append(jax.device_get(rec))
+            n_active = int(np.sum(~ended[:n_valid]))
+            if progress is not None:
+                valid = cur_idx[:n_valid]
+                run = ~ended[:n_valid] & (valid < B)
+                work = need.copy()  # an ended case's work is done
+                steps_now = np.asarray(bs.step).astype(np.int64)[:n_valid][run]
+                work[valid[run]] = np.minimum(steps_now - start_step[valid[run]], need[valid[run]])
+                progress({"cases": B, "ended": int(B - run.sum()), "steps_done": int(work[:B].sum()),
+                          "steps_total": int(need[:B].sum()), "dt": w.dt, "chunk": k, "chunks": n_chunks,
+                          "batch": int(np.shape(bs.step)[0])})
+            if interrupt_after_chunks is not None and k - k0 >= interrupt_after_chunks and k < n_chunks:
+                raise KeyboardInterrupt
+            if stop_when_done and n_active == 0:
+                break
+            if compact and n_active <= np.shape(bs.step)[0] // 2:
+                target = min(sz for sz in sizes if sz >= max(n_active, 1))
+                if target < np.shape(bs.step)[0]:
+                    scatter_back()
+                    active = cur_idx[:n_valid][~ended[:n_valid]]
+                    filler = cur_idx[:n_valid][ended[:n_valid]][:1]
+                    cur_idx = np.concatenate([active, np.repeat(filler, target - len(active))])
+                    n_valid = len(active)
+                    bp, bs, bsn = upload()
+            if ckpt is not None and time.perf_counter() - last_ckpt >= checkpoint_s and k < n_chunks:
+                scatter_back()
+                _save_checkpoint(ckpt, fingerprint, host_s, host_snap, cur_idx, n_valid, k)
+                last_ckpt = time.perf_counter()
+    except KeyboardInterrupt:
+        interrupted = True
+        if ckpt is None:
+            raise
+    finally:
+        if old_handler is not None:
+            signal.signal(signal.SIGTERM, old_handler)
+    if interrupted:
+        # The chunk in flight when the interrupt came is lost; the last finished chunk is in bs.
+        scatter_back()
+        _save_checkpoint(ckpt, fingerprint, host_s, host_snap, cur_idx, n_valid, k)
+        info["interrupted"] = True
+        info["chunk"] = k
+        raise _interrupt_error(ckpt, k, n_chunks)
+    scatter_back()
+    info["wall_s"] = time.perf_counter() - t_wall
+    info["steps_decided"] = int(need[:B].sum())
+    state = _take(host_s, np.arange(B))
+    snap = _take(host_snap, np.arange(B)) if snapshot else None
+    recs = None
+    if records:
+        n_rec = B if recorder.cases is None else len(recorder.cases)
+        recs = {k_: np.concatenate([np.asarray(r[k_]) for r in records], axis=1)[:n_rec] for k_ in records[0]}
+    return RolloutResult(state=state, snapshot=snap, records=recs, info=info)
+
+
+class RolloutInterrupted(KeyboardInterrupt):
+    """Raised after an interrupted rollout saved its checkpoint (message: how to resume)."""
+
+
+def _interrupt_error(path: Path, k: int, n: int) -> RolloutInterrupted:
+    return RolloutInterrupted(f"interrupted after chunk {k} of {n}; progress saved to {path} (run again with --resume)")
+
+
+def _flat(tree) -> tuple[list, Any]:
+    return jax.tree_util.tree_flatten(tree)
+
+
+def _save_checkpoint(path: Path, fingerprint: str, s, snap, cur_idx, n_valid: int, k: int) -> None:
+    """Atomically write the batch (host states, snapshots, the current bucket) to ``path``."""
+    leaves, _ = _flat(s)
+    arrays = {f"s{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    if snap is not None:
+        arrays.update({f"n{i}": np.asarray(x) for i, x in enumerate(_flat(snap)[0])})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    with open(tmp, "wb") as fh:
+        np.savez(fh, fingerprint=np.asarray(fingerprint), chunk=np.asarray(k), cur_idx=np.asarray(cur_idx),
+                 n_valid=np.asarray(n_valid), **arrays)
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path, fingerprint: str, template, snapshot: bool) -> dict:
+    from .config import ConfigError
+
+    try:
+        z = np.load(path, allow_pickle=False)
+        fp = str(z["fingerprint"])
+        leaves, treedef = _flat(template)
+        state = jax.tree_util.tree_unflatten(treedef, [np.array(z[f"s{i}"]) for i in range(len(leaves))])
+        snap = (jax.tree_util.tree_unflatten(treedef, [np.array(z[f"n{i}"]) for i in range(len(leaves))])
+                if snapshot else None)
+        out = {"state": state, "snapshot": snap, "cur_idx": np.asarray(z["cur_idx"]), "chunk": int(z["chunk"]),
+               "n_valid": int(z["n_valid"])}
+    except (OSError, KeyError, ValueError) as exc:
+        raise ConfigError(f"checkpoint {path} is unreadable ({exc}); delete it to start over") from None
+    if fp != fingerprint:
+        raise ConfigError(f"checkpoint {path} was written for other inputs (the sweep file, config or code changed); "
+                          "delete it or use a new --out")
+    for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(template)):
+        if np.shape(a) != np.shape(b) or np.asarray(a).dtype != np.asarray(b).dtype:
+            raise ConfigError(f"checkpoint {path} does not match this batch (shape or precision); delete it or "
+                              "use a new --out")
+    return out
+
+
+def batch(trees: list) -> Any:
+    """Stack single-case pytrees into one batch (host numpy)."""
+    return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
+
+
+def init_batch(w: walker.Walker, p: WalkerParams) -> State:
+    """Initial states of a batch of cases (jitted, vmapped ``walker.init_state``)."""
+    return jax.device_get(jax.jit(jax.vmap(lambda q: walker.init_state(w, q)))(p))
+
+
+def chunking(total_steps: int, target_steps: int, record_every: int = 1) -> tuple[int, int]:
+    """(chunk_steps, n_chunks) with chunk_steps * n_chunks == total_steps, chunks near ``target_steps``
+    and a multiple of ``record_every`` (total_steps must be a multiple of it)."""
+    if total_steps % record_every:
+        raise ValueError(f"{total_steps} steps is not a multiple of the record interval {record_every} steps")
+    units = total_steps // record_every
+    n = max(1, int(round(total_steps / max(target_steps, 1))))
+    while units % n:
+        n += 1
+    return total_steps // n, n

@@ -1,0 +1,286 @@
+"""Sweep results: one labelled netCDF file per run (``results.nc``, opened with ``xarray.open_dataset``).
+
+Dimensions: ``config`` (walker configs), one per ``[[axis]]`` over walker parameters (named by its
+key, e.g. ``controller.kappa``), ``mode``, ``timing_pct``, ``magnitude_N``, one per push axis
+(``push.duration_s``), and ``contact`` (the first right heel contacts after the push). Per case:
+
+============================  =====================================================================
+``outcome``                   0 survived, 1 fell, 2 unstable (numerics: neither), 3 stalled
+``survived``                  1 where outcome is survived (a convenience of ``outcome == 0``)
+``outcome_time_s``            time of the fall / stall / instability after the push onset (NaN: survived)
+``fall_time_s``               the same for falls only
+``min_hat_height_m``          lowest HAT centre-of-mass height from the push onset on
+``strides_after_push``        right heel contacts from the push onset to the end (or the fall)
+``contact_times_s``           right heel contacts within 5 s after the onset, s after the onset (NaN: none)
+``phase_shift_pct``           once recovered: shift of the right heel contacts against the unpushed
+                              control, % of the cycle, + later (delayed), in [-50, 50) (NaN: not recovered)
+``recovered``                 1 if the last strides match the steady cycle (``[recovery]``)
+``onset_s``, ``onset_pct``    the push onset actually used (a whole step) in s and % of the cycle
+``baseline_ok``               1 if the (variant, mode) steady state converged and its control survived
+``accepted_early``            1 if accepted as survived on the unperturbed orbit before the horizon
+                              (``engine.accept_on_orbit``); ``decided_s``: when the outcome was decided
+============================  =====================================================================
+
+Per (config, walker axes, mode): ``cycle_s``, ``cycle_change_pct``, ``steady_converged``,
+``steady_strides_s`` (stride durations after the switch). Attributes: the sweep file and the walker
+configs (TOML text), package / jax / mujoco versions, device, dtype, wall times with and without
+compile, case and step counts. Derived files (``boundaries.csv``, ``fig5.png``) are drawn from this
+file alone (:func:`write_derived`, ``mjx-walker plot DIR``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import tempfile
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from . import __version__, config as config_mod
+from .config import ConfigError
+from .state import NO_STEP, Outcome, TALLY_CONTACTS
+
+OUTCOME_MEANINGS = "survived fell unstable stalled"
+BOUNDARY_COLUMNS = ("config", "mode", "timing_pct", "lower_N", "upper_N", "lower_contiguous", "upper_contiguous",
+                    "lower_bracketed", "upper_bracketed", "n_unstable", "n_stalled", "baseline_ok")
+
+
+def _xr():
+    import xarray as xr
+
+    return xr
+
+
+def _versions() -> dict:
+    import mujoco
+
+    return {"mjx_walker_version": __version__, "jax_version": jax.__version__, "mujoco_version": mujoco.__version__,
+            "numpy_version": np.__version__, "python_version": platform.python_version()}
+
+
+def build(sw, st, cases, final, info: dict, fp: str):
+    """The results Dataset of a finished sweep (host arrays in, xarray out)."""
+    xr = _xr()
+    spec, dt = sw.spec, sw.dt
+    n = cases.n_grid
+    shape = sw.shape
+    outc = np.asarray(final.outcome)
+    ostep = np.asarray(final.outcome_step).astype(np.int64)
+    pstart = np.asarray(cases.p.push_start).astype(np.int64)
+    t_out = np.where(outc != Outcome.WALKING, (ostep - pstart) * dt, np.nan)
+    hc_after = np.asarray(final.tally.hc_after).astype(np.int64)
+    ct = np.where(hc_after >= 0, (hc_after - pstart[:, None]) * dt, np.nan)
+    ct = np.where(ct <= 5.0 + 1e-9, ct, np.nan)
+    T = np.where(np.isfinite(st.cycle_s), st.cycle_s, np.nan)[cases.steady_of]
+    recent = np.asarray(final.tally.hc_recent).astype(np.int64)
+    k = spec.recovery.strides
+    strides = np.diff(recent[:, -(k + 1):], axis=1) * dt
+    have = np.all(recent[:, -(k + 1):] > NO_STEP // 2, axis=1)
+    recovered = (outc == Outcome.WALKING) & have & np.all(np.abs(strides / T[:, None] - 1) * 100
+                                                          <= spec.recovery.tolerance_pct, axis=1)
+    ctrl = cases.control_of
+    ctrl_ok = (outc[ctrl] == Outcome.WALKING) & np.asarray(st.converged)[cases.steady_of[:n]]
+    last, last_ctrl = recent[:n, -1], recent[ctrl, -1]
+    shift = ((last - last_ctrl) * dt / T[:n] + 0.5) % 1.0 - 0.5
+    phase = np.where(recovered[:n] & ctrl_ok, 100 * shift, np.nan)
+    onset = cases.onset_steps[:n] * dt
+    onset_pct = 100 * onset / T[:n]  # NaN where the mode has no measured cycle
+    dims = sw.dims
+    coords = {"config": sw.config_names(), "mode": list(spec.modes), "timing_pct": list(spec.timing_pct),
+              "magnitude_N": list(spec.magnitude_N), "contact": np.arange(TALLY_CONTACTS)}
+    for a in sw.axes + sw.push_axes:
+        coords[a.key] = list(a.values)
+    R = lambda x: np.asarray(x[:n]).reshape(shape)
+    data = {
+        "outcome": (dims, R(outc).astype(np.int8), {"flag_values": np.arange(4, dtype=np.int8),
+                                                    "flag_meanings": OUTCOME_MEANINGS}),
+        "survived": (dims, R(outc == Outcome.WALKING).astype(np.int8), {}),
+        "outcome_time_s": (dims, R(t_out), {"units": "s", "long_name": "time of the outcome after the push onset"}),
+        "fall_time_s": (dims, R(np.where(outc == Outcome.FELL, t_out, np.nan)), {"units": "s"}),
+        "min_hat_height_m": (dims, R(np.asarray(final.tally.min_hat_z, np.float64)), {"units": "m"}),
+        "strides_after_push": (dims, R(np.asarray(final.tally.n_hc_after)).astype(np.int32), {}),
+        "contact_times_s": (dims + ("contact",), ct[:n].reshape(shape + (TALLY_CONTACTS,)),
+                            {"units": "s", "long_name": "right heel contacts after the push onset (first 5 s)"}),
+        "phase_shift_pct": (dims, R(phase), {"units": "% of cycle", "long_name": "+: later than the unpushed gait"}),
+        "recovered": (dims, R(recovered).astype(np.int8), {}),
+        "onset_s": (dims, R(onset), {"units": "s"}),
+        "onset_pct": (dims, R(onset_pct), {"units": "%"}),
+        "baseline_ok": (dims, R(ctrl_ok).astype(np.int8), {}),
+        "accepted_early": (dims, R(np.asarray(final.accepted)).astype(np.int8), {}),
+        "decided_s": (dims, R((np.asarray(final.step).astype(np.int64) - pstart) * dt),
+                      {"units": "s", "long_name": "time after the push onset at which the case ended"}),
+    }
+    sdims = ("config",) + tuple(a.key for a in sw.axes) + ("mode",)
+    sshape = tuple(len(coords[d]) for d in sdims)
+    data.update({
+        "cycle_s": (sdims, st.cycle_s.reshape(sshape), {"units": "s", "long_name": "steady cycle of the mode"}),
+        "cycle_change_pct": (sdims, st.change_pct.reshape(sshape), {"units": "%"}),
+        "steady_converged": (sdims, np.asarray(st.converged).reshape(sshape).astype(np.int8), {}),
+        "steady_strides_s": (sdims + ("stride",), st.strides_s.reshape(sshape + (-1,)), {"units": "s"}),
+        "control_survived": (sdims, (outc[n:] == Outcome.WALKING).reshape(sshape).astype(np.int8), {}),
+    })
+    ds = xr.Dataset({k: xr.Variable(d, v, attrs=a) for k, (d, v, a) in data.items()}, coords=coords)
+    run_s = float(info.get("run_s", np.nan))
+    steps_c = int(info.get("steps_computed", 0))
+    decided = float(info.get("steps_decided", 0)) * dt
+    ds.attrs.update(_versions())
+    ds.attrs.update({
+        "title": spec.title or "push-robustness sweep", "fingerprint": fp, "sweep_toml": sw.source,
+        "config_paths": json.dumps([str(p) for p in sw.config_paths]),
+        "device": str(jax.devices()[0]), "device_kind": getattr(jax.devices()[0], "device_kind", ""),
+        "n_devices": len(info.get("devices", [])), "dtype": str(np.asarray(final.qpos).dtype), "dt_s": dt,
+        "horizon_s": spec.horizon_s, "cases": int(n), "controls": int(len(outc) - n),
+        "wall_s": float(info.get("sweep_wall_s", np.nan)), "rollout_wall_s": float(info.get("rollout_wall_s", np.nan)),
+        "run_s": run_s, "compile_s": float(info.get("compile_s", np.nan)), "steady_wall_s": float(info.get("steady_wall_s", np.nan)),
+        "steps_computed": steps_c, "steps_per_s": steps_c / run_s if run_s > 0 else np.nan,
+        "case_s_decided_per_wall_s": decided / float(info.get("rollout_wall_s", np.nan)),
+        "batch_sizes": json.dumps(sorted(set(info.get("batch_sizes", [])), reverse=True)),
+        "resumed_at_chunk": int(info.get("resumed_at_chunk", 0)), "transfer_s": float(info.get("transfer_s", 0.0)),
+        "accept_on_orbit": int(spec.engine.accept_on_orbit), "steps_decided": int(info.get("steps_decided", 0)),
+    })
+    for i, d in enumerate(sw.config_dicts):
+        ds.attrs[f"config_toml_{i}"] = config_mod.dumps_toml(d)
+    return ds
+
+
+def _atomic(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save(ds, path: str | Path) -> None:
+    """Write a Dataset as netCDF (scipy backend, no extra dependency), atomically."""
+    _atomic(Path(path), lambda tmp: ds.to_netcdf(tmp, engine="scipy"))
+
+
+def open_results(path: str | Path):
+    """A sweep's results (``results.nc`` or its folder) as an ``xarray.Dataset`` (loaded into memory)."""
+    xr = _xr()
+    p = Path(path)
+    if p.is_dir():
+        p = p / "results.nc"
+    if not p.is_file():
+        raise ConfigError(f"no results file at {p} (run `mjx-walker sweep` first)")
+    try:
+        with xr.open_dataset(p, engine="scipy") as ds:
+            return ds.load()
+    except Exception as exc:  # a truncated or foreign file
+        raise ConfigError(f"{p}: not a readable results file ({type(exc).__name__}: {exc})") from None
+
+
+STEADY_FIELDS = ("cycle_s", "change_pct", "strides_s", "converged", "walking", "outcome", "hc_step")
+
+
+def save_steady(path: Path, st, sw, fp: str) -> None:
+    """The steady states of a sweep (``steady.npz``): the restartable states (``state.*``) and their
+    cycle measurements (also in ``results.nc``), with the inputs' fingerprint."""
+    from .state import to_arrays
+
+    arrays = {"state." + k: np.asarray(v) for k, v in to_arrays(st.state).items()}
+    arrays.update({k: np.asarray(getattr(st, k)) for k in STEADY_FIELDS})
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, fingerprint=np.asarray(fp), wall_s=np.asarray(st.wall_s), modes=np.asarray(list(sw.spec.modes)),
+                     **arrays)
+    _atomic(path, write)
+
+
+def load_steady(path: Path, fp: str):
+    """The steady states saved by :func:`save_steady` (None if missing, unreadable or of other inputs)."""
+    from . import steady as steady_mod
+    from .state import from_arrays
+
+    try:
+        z = dict(np.load(path, allow_pickle=False))
+        if str(z["fingerprint"]) != fp:
+            return None
+        state = from_arrays({k[len("state."):]: v for k, v in z.items() if k.startswith("state.")})
+        return steady_mod.Steady(state=state, wall_s=float(z["wall_s"]), info={},
+                                 **{k: z[k].astype(bool) if k in ("converged", "walking") else z[k]
+                                    for k in STEADY_FIELDS})
+    except (OSError, KeyError, ValueError, ConfigError):
+        return None
+
+
+# ------------------------------------------------------------------------------------------------
+# boundaries
+# ------------------------------------------------------------------------------------------------
+
+def _limit(mags: np.ndarray, outcome: np.ndarray, sign: int) -> dict:
+    """The largest push of one direction survived contiguously from the smallest one (see boundaries)."""
+    side = mags > 0 if sign > 0 else mags < 0
+    order = np.argsort(np.abs(mags[side]))
+    m, o = mags[side][order], outcome[side][order]
+    if m.size == 0:
+        return {"limit": np.nan, "contiguous": True, "bracketed": False}
+    limit = 0.0
+    broke = None
+    for i, (mi, oi) in enumerate(zip(m, o)):
+        if oi == Outcome.WALKING:
+            limit = float(mi)
+        else:
+            broke = i
+            break
+    contiguous = broke is None or not np.any(o[broke:] == Outcome.WALKING)
+    bracketed = broke is not None and o[-1] in (Outcome.FELL, Outcome.STALLED)
+    return {"limit": limit, "contiguous": bool(contiguous), "bracketed": bool(bracketed)}
+
+
+def boundaries(ds) -> list[dict]:
+    """Per (config, axes, mode, timing): ``lower_N`` / ``upper_N``, the largest backward / forward push
+    survived, contiguous with zero (0 if even the smallest failed). ``*_contiguous``: no larger push of
+    that direction survived after the first failure. ``*_bracketed``: the largest push tried failed (fell
+    or stalled), so the limit lies inside the grid. An unstable case ends the contiguous run (it is no
+    survival) and is counted in ``n_unstable``. ``baseline_ok`` 0: the unpushed walker itself failed."""
+    mags = np.asarray(ds["magnitude_N"].values, float)
+    other = [d for d in ds["outcome"].dims if d != "magnitude_N"]
+    oc = ds["outcome"].transpose(*other, "magnitude_N").values
+    ok = ds["baseline_ok"].transpose(*other, "magnitude_N").values
+    rows = []
+    for idx in np.ndindex(*oc.shape[:-1]):
+        o = oc[idx]
+        row = {d: ds[d].values[i].item() if hasattr(ds[d].values[i], "item") else ds[d].values[i]
+               for d, i in zip(other, idx)}
+        lo, up = _limit(mags, o, -1), _limit(mags, o, +1)
+        row.update(lower_N=lo["limit"], upper_N=up["limit"], lower_contiguous=lo["contiguous"],
+                   upper_contiguous=up["contiguous"], lower_bracketed=lo["bracketed"], upper_bracketed=up["bracketed"],
+                   n_unstable=int(np.sum(o == Outcome.UNSTABLE)), n_stalled=int(np.sum(o == Outcome.STALLED)),
+                   baseline_ok=bool(np.all(ok[idx])))
+        rows.append(row)
+    return rows
+
+
+def write_boundaries(ds, path: str | Path) -> list[dict]:
+    rows = boundaries(ds)
+    cols = [d for d in ds["outcome"].dims if d != "magnitude_N"]
+    cols = cols + [c for c in BOUNDARY_COLUMNS if c not in cols]
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as fh:
+            wr = csv.DictWriter(fh, fieldnames=cols)
+            wr.writeheader()
+            for r in rows:
+                wr.writerow({k: (f"{v:g}" if isinstance(v, float) else v) for k, v in r.items()})
+    _atomic(Path(path), write)
+    return rows
+
+
+def write_derived(ds, out: str | Path) -> None:
+    """``boundaries.csv`` and ``fig5.png`` from a results Dataset (no simulation)."""
+    from . import plots
+
+    out = Path(out)
+    write_boundaries(ds, out / "boundaries.csv")
+    plots.fig5(ds, out / "fig5.png")

@@ -1,0 +1,119 @@
+"""Steady states per reset mode (paper Sec. 4.2: "after the walking model achieved steady walking").
+
+For every walker variant and reset mode, in one batched rollout: walk ``settle_s`` without reset,
+switch the mode on (phi_hat = phi), walk ``after_switch_s`` more, and keep the state at the last
+right heel contact. The cycle of that mode's own steady gait (the mean of the last ``strides``
+right-HC-to-HC durations) defines "% of the gait cycle" for the pushes. A steady state counts as
+converged when the largest change between consecutive strides among those last ones is at most
+``tolerance_pct`` of the cycle and the walker is still walking; the stride durations since the switch
+are kept, so anyone can see the cycle stop changing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+from . import engine, walker
+from .config import ConfigError, WalkerConfig, steps_of
+from .schema import flag, integer, number
+from .state import Outcome
+
+MAX_STRIDES = 200
+"""Stride durations kept per steady case (a 200 s run at 1 s per stride)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SteadySpec:
+    """The ``[steady]`` table of a sweep file."""
+
+    settle_s: float = number(0, 600, "s", "walked without reset before the mode is switched on", default=10.0)
+    after_switch_s: float = number(0, 600, "s", "walked with the mode on before the steady state is taken",
+                                   lo_open=True, default=20.0)
+    strides: int = integer(2, 100, "", "last strides whose mean duration is the cycle", default=5)
+    tolerance_pct: float = number(0, 100, "%", "largest stride-to-stride change among them for 'converged'",
+                                  lo_open=True, default=0.5)
+    delays_at_switch: bool = flag("neural delays and activation dynamics (if any) are switched on with the "
+                                  "reset mode, not from the start", default=True)
+
+
+@dataclasses.dataclass
+class Steady:
+    """Steady states of ``n`` (variant, mode) cases (host arrays, case axis first).
+
+    Attributes:
+      state: the State at the last right heel contact (step = its absolute step).
+      cycle_s: (n,) mean right-HC-to-HC duration of the last ``strides`` strides (s).
+      change_pct: (n,) largest change between consecutive strides among them (% of cycle_s).
+      strides_s: (n, MAX_STRIDES) stride durations since the switch, in order (NaN padded).
+      converged: (n,) bool; walking: (n,) bool still walking at the end; outcome: (n,) codes.
+      hc_step: (n,) int step of the heel contact the state was taken at.
+    """
+
+    state: object
+    cycle_s: np.ndarray
+    change_pct: np.ndarray
+    strides_s: np.ndarray
+    converged: np.ndarray
+    walking: np.ndarray
+    outcome: np.ndarray
+    hc_step: np.ndarray
+    wall_s: float
+    info: dict
+
+
+def _hc_sample(w, p, s):
+    return dict(step=s.step, n_hc=s.n_hc[0], last_hc=s.last_hc[0], outcome=s.outcome)
+
+
+def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
+        progress=None) -> Steady:
+    """Steady states of every (config, mode) pair, config-major, in one batched rollout."""
+    dt = w.dt
+    settle = steps_of("steady.settle_s", spec.settle_s, dt)
+    total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
+    every = max(1, int(round(0.005 / dt)))
+    while total % every:
+        every -= 1
+    plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * dt, stop_s=total * dt, xp=np)
+             for c in cfgs for m in modes]
+    if spec.delays_at_switch:
+        plist = [q.replace(delay_start=np.int32(settle)) for q in plist]
+    p = engine.batch(plist)
+    s = engine.init_batch(w, p)
+    chunk, _ = engine.chunking(total, int(round(1.0 / dt)), every)
+    res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=engine.Recorder(every, _hc_sample),
+                         snapshot=True, progress=progress)
+    rec = res.records
+    n = len(plist)
+    strides = np.full((n, MAX_STRIDES), np.nan)
+    cycle = np.full(n, np.nan)
+    change = np.full(n, np.nan)
+    for i in range(n):
+        cnt, last = rec["n_hc"][i], rec["last_hc"][i]
+        prev = np.concatenate([[0], cnt[:-1]])
+        hc = np.unique(last[(cnt > prev) & (last >= settle)])  # heel contacts after the switch
+        T = np.diff(hc) * dt
+        strides[i, :min(T.size, MAX_STRIDES)] = T[:MAX_STRIDES]
+        if T.size >= spec.strides:
+            tail = T[-spec.strides:]
+            cycle[i] = tail.mean()
+            change[i] = 100 * np.max(np.abs(np.diff(tail))) / tail.mean()
+    outcome = np.asarray(res.state.outcome)
+    walking = outcome == Outcome.WALKING
+    converged = walking & np.isfinite(change) & (change <= spec.tolerance_pct)
+    snap = res.snapshot
+    hc_step = np.asarray(snap.last_hc)[:, 0]
+    if np.any(walking & (np.asarray(snap.step) < settle)):
+        raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "
+                          "steady.after_switch_s")
+    return Steady(state=snap, cycle_s=cycle, change_pct=change, strides_s=strides, converged=converged,
+                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=res.info["wall_s"], info=res.info)
+
+
+def take(steady: Steady, idx) -> object:
+    """The steady states of cases ``idx`` (host arrays), tallies started afresh."""
+    s = jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], steady.state)
+    return jax.device_get(jax.vmap(walker.restart)(s))

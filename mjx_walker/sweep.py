@@ -1,0 +1,486 @@
+"""Push-robustness sweeps (paper Sec. 4.2, Fig. 5): sweep files, cases, one batched rollout, results.
+
+A sweep file (``sweeps/*.toml``, validated like a walker config) names walker configs, reset modes,
+push timings (% of the mode's own steady gait cycle after a right heel contact), push magnitudes
+(N: + forward, - backward), the push duration and the horizon (30 s after the push begins), and
+optionally ``[[axis]]`` tables over any numeric walker parameter. :func:`run`:
+
+1. builds one walker variant per (config, parameter values) and checks they share a compiled model;
+2. computes every (variant, mode) steady state in one batched rollout (:mod:`mjx_walker.steady`),
+   saved as ``steady.npz`` in the run directory;
+3. makes the cases -- every (variant, mode, timing, magnitude[, push parameter]) plus one unpushed
+   control per (variant, mode) -- each starting from its steady state, and runs them all in one
+   batched rollout (:func:`mjx_walker.engine.rollout`: compaction, checkpoints, progress);
+4. writes ``results.nc`` (:mod:`mjx_walker.results`), ``boundaries.csv`` and ``fig5.png``.
+
+Interrupted (Ctrl-C, SIGTERM), a run saves ``checkpoint.npz``; ``run(..., resume=True)`` continues
+from it and writes the same result arrays as an uninterrupted run. A finished run is never
+recomputed. The Python API: ``spec = load(path); ds = run(spec, out_dir)``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import itertools
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from . import __version__, body, config as config_mod, engine, outputs, progress, schema, steady as steady_mod, walker
+from .config import RESET_MODES, ConfigError, WalkerConfig, steps_of
+from .schema import choice, flag, grid, integer, mapping, names, number, table, tables, text, texts
+from .state import NO_STEP, Outcome
+
+MAX_CASES = 20_000_000
+PUSH_AXES = ("push.duration_s",)
+"""Axis keys that change the push, not the walker (no steady state of their own)."""
+FIXED_BY_SWEEP = ("push.force_N", "push.onset_s")
+"""Keys the sweep sets per case itself (magnitude_N, timing_pct)."""
+CONTACT_WINDOW_S = 5.0
+"""Right-foot contact times are reported for this long after the push onset (Fig. 6)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class AxisSpec:
+    """One ``[[axis]]``: a numeric walker parameter and its values."""
+
+    key: str = text("dotted walker config key, e.g. controller.kappa")
+    values: tuple = grid(-1e12, 1e12, "", "a list or { start, stop, step }")
+
+    def validate(self, path: str) -> None:
+        where = f"{path}.key" if path else "key"
+        if self.key in FIXED_BY_SWEEP:
+            raise ConfigError(f"{where} = '{self.key}': the sweep sets it per case (use magnitude_N / timing_pct)")
+        if body.is_model_key(self.key):
+            raise ConfigError(f"{where} = '{self.key}': it defines the compiled model ([{', '.join(body.MODEL_SECTIONS)}]"
+                              f", {', '.join(body.MODEL_KEYS)}), so it cannot vary inside one batched rollout; "
+                              "run one sweep per value")
+        meta = config_mod.field_spec(self.key)
+        if meta.get("kind") not in ("number", "integer"):
+            raise ConfigError(f"{where} = '{self.key}': not a numeric parameter")
+        for i, v in enumerate(self.values):
+            schema.check_value(f"{path}.values[{i}] ({self.key})", v, meta)
+
+
+@dataclasses.dataclass(frozen=True)
+class VariantSpec:
+    """One ``[[variant]]``: a named set of walker values on top of every config (a walker of its own,
+    with its own steady states), and optionally a scale of the push magnitudes (equal-impulse studies)."""
+
+    name: str = text("label of this walker in results and figures")
+    overrides: dict = mapping("dotted walker keys and values", default={})
+    magnitude_scale: float = number(0, 1000, "", "push force = magnitude_N x this (results keep magnitude_N)",
+                                    lo_open=True, default=1.0)
+
+    def validate(self, path: str) -> None:
+        for k, v in self.overrides.items():
+            if k in FIXED_BY_SWEEP:
+                raise ConfigError(f"{path}.overrides.\"{k}\": the sweep sets it per case")
+            if body.is_model_key(k):
+                raise ConfigError(f"{path}.overrides.\"{k}\": it defines the compiled model, shared by all walkers "
+                                  "of a sweep; set it in [overrides] instead")
+            schema.check_value(f"{path}.overrides.\"{k}\"", v, config_mod.field_spec(k))
+
+
+@dataclasses.dataclass(frozen=True)
+class RecoverySpec:
+    """When a pushed walker counts as recovered (for its phase shift)."""
+
+    strides: int = integer(2, 3, "", "last strides that must match the steady cycle", default=3)
+    tolerance_pct: float = number(0, 100, "%", "allowed deviation of each from the steady cycle", lo_open=True,
+                                  default=1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineSpec:
+    """How the batch is stepped (results do not depend on these, only speed; ``accept_on_orbit``
+    trades the full horizon for a check that the survivor is back on the unperturbed gait)."""
+
+    chunk_s: float = number(0.001, 10, "s", "simulated time per jitted call", default=0.5)
+    compact: bool = flag("gather running cases into smaller batches as cases end", default=True)
+    checkpoint_s: float = number(1, 86400, "s", "wall time between checkpoints", default=30.0)
+    unroll: int = integer(1, 64, "", "steps per iteration of the device loop", default=1)
+    accept_on_orbit: bool = flag("end a survivor early once it is back on the unperturbed gait ([acceptance])",
+                                 default=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class AcceptanceSpec:
+    """Early acceptance (``engine.accept_on_orbit``): at a right heel contact after the push, a case whose
+    state is within these of the unperturbed gait's heel-contact state, for ``strides`` heel contacts in
+    a row, is accepted as survived without walking out the horizon."""
+
+    strides: int = integer(1, 100, "", "consecutive right heel contacts on the orbit", default=3)
+    position: float = number(0, 1, "m or rad", "largest |q - q_orbit| (all of qpos but x)", lo_open=True,
+                             default=0.01)
+    velocity: float = number(0, 10, "m/s or rad/s", "largest |qdot - qdot_orbit|", lo_open=True, default=0.1)
+    phase: float = number(0, 3.2, "rad", "largest phase difference", lo_open=True, default=0.01)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A sweep file (see README, "Sweeps")."""
+
+    config: tuple = names("walker config names (e.g. 'default', 'ensemble/w01') or paths")
+    modes: tuple = texts("reset modes", choices=RESET_MODES)
+    timing_pct: tuple = grid(0, 100, "%", "push onset after a right heel contact, % of the mode's steady cycle")
+    magnitude_N: tuple = grid(-10000, 10000, "N", "push force, + forward, - backward")
+    duration_s: float = number(0, 10, "s", "push duration (paper: 0.1 s)", lo_open=True, default=0.1)
+    horizon_s: float = number(0, 3600, "s", "a case survives if it walks this long after the push begins",
+                              lo_open=True, default=30.0)
+    method: str = choice(("grid",), "every case of the grid", default="grid")
+    title: str = text("free text shown in figures", default="")
+    steady: steady_mod.SteadySpec = table(default=steady_mod.SteadySpec())
+    recovery: RecoverySpec = table(default=RecoverySpec())
+    engine: EngineSpec = table(default=EngineSpec())
+    acceptance: AcceptanceSpec = table(default=AcceptanceSpec())
+    overrides: dict = mapping("walker config values for every case, e.g. \"outcome.stall_window_s\" = 2.0",
+                              default={})
+    axis: tuple[AxisSpec, ...] = tables("extra parameter axes", max_len=8, default=())
+    variant: tuple[VariantSpec, ...] = tables("named walker variants (each a walker on top of every config)",
+                                              max_len=1000, default=())
+
+    def validate(self, path: str) -> None:
+        vnames = [v.name for v in self.variant]
+        for n in vnames:
+            if vnames.count(n) > 1:
+                raise ConfigError(f"variant: the name '{n}' is given twice")
+        if any(t >= 100 for t in self.timing_pct):
+            raise ConfigError(f"timing_pct = {list(self.timing_pct)}: each must be below 100 % (100 % is the next "
+                              "heel contact, i.e. 0 %)")
+        keys = [a.key for a in self.axis]
+        for k in keys:
+            if keys.count(k) > 1:
+                raise ConfigError(f"axis: '{k}' is given twice")
+        for k, v in self.overrides.items():
+            if k in FIXED_BY_SWEEP:
+                raise ConfigError(f"overrides.\"{k}\": the sweep sets it per case")
+            if k in keys:
+                raise ConfigError(f"overrides.\"{k}\": also an [[axis]] key; give it in one place")
+            meta = config_mod.field_spec(k)
+            schema.check_value(f"overrides.\"{k}\"", v, meta)
+
+
+@dataclasses.dataclass
+class Sweep:
+    """A loaded, resolved sweep: the spec, its walker variants and the compiled walker they share."""
+
+    spec: SweepSpec
+    source: str
+    """The sweep file's text (with the command line's ``--set`` lines appended as comments)."""
+    path: Path | None
+    config_paths: tuple[Path, ...]
+    config_dicts: tuple[dict, ...]
+    axes: tuple[AxisSpec, ...]
+    """Axes over walker parameters (each variant has its own steady state)."""
+    push_axes: tuple[AxisSpec, ...]
+    variants: list[WalkerConfig]
+    """One per (config, walker-axis values), config-major then axes in order."""
+    variant_index: list[tuple]
+    dt: float
+    labels: tuple[str, ...] = ()
+    """The ``config`` coordinate: one walker per config x [[variant]]."""
+    magnitude_scale: tuple[float, ...] = ()
+    """Per walker (``labels``), the push-force scale of its variant."""
+    durations: tuple[float, ...] = ()
+    """Per walker, the push duration: its variant's ``push.duration_s`` if it sets one, else ``duration_s``."""
+
+    @property
+    def n_walkers(self) -> int:
+        return len(self.labels)
+
+    @property
+    def dims(self) -> tuple[str, ...]:
+        return ("config",) + tuple(a.key for a in self.axes) + ("mode", "timing_pct", "magnitude_N") + \
+            tuple(a.key for a in self.push_axes)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        s = self.spec
+        return (self.n_walkers,) + tuple(len(a.values) for a in self.axes) + \
+            (len(s.modes), len(s.timing_pct), len(s.magnitude_N)) + tuple(len(a.values) for a in self.push_axes)
+
+    @property
+    def n_cases(self) -> int:
+        return int(np.prod(self.shape))
+
+    def config_names(self) -> list[str]:
+        return list(self.labels)
+
+
+def _split_set(items) -> tuple[dict, dict]:
+    """``--set`` items: sweep-file keys (top level or table.key) and walker config overrides."""
+    sweep_keys, walker_keys = {}, {}
+    top = {f.name for f in dataclasses.fields(SweepSpec)}
+    for item in items or ():
+        k, v = item if isinstance(item, tuple) else config_mod.parse_override(item)
+        (sweep_keys if k.split(".")[0] in top else walker_keys)[k] = v
+    return sweep_keys, walker_keys
+
+
+def load(path: str | Path | None = None, overrides=(), text_: str | None = None) -> Sweep:
+    """Load and validate a sweep file (``path``, or TOML text ``text_``), resolving its walker configs.
+
+    ``overrides``: ``"key=value"`` strings (or (key, value) pairs): a sweep-file key (``horizon_s``,
+    ``steady.settle_s``) sets that key; any other key is a walker config override for every case.
+    Every error is a :class:`ConfigError` naming the field, raised before anything is simulated.
+    """
+    if text_ is None:
+        p = resolve_sweep(path)
+        raw = schema.read_toml(p, "sweep")
+        src = p.read_text(encoding="utf-8")
+        base_dir = p.parent
+    else:
+        p, base_dir, src = None, Path.cwd(), text_
+        raw = schema.parse_toml(text_, "<sweep>", "sweep")
+    sweep_set, walker_set = _split_set(overrides)
+    raw = copy.deepcopy(raw)
+    for k, v in sweep_set.items():
+        node, parts = raw, k.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {k}: '{part}' is not a table in the sweep file")
+        node[parts[-1]] = v
+    if walker_set:
+        ov = raw.setdefault("overrides", {})
+        if not isinstance(ov, dict):
+            raise ConfigError("overrides must be a table")
+        ov.update(walker_set)
+    spec = schema.build(SweepSpec, raw, "")
+    if overrides:
+        src += "\n# command line:\n" + "".join(f"#   --set {k}={v!r}\n" for k, v in {**sweep_set, **walker_set}.items())
+    cpaths = tuple(config_mod.resolve_config(n, base_dir) for n in spec.config)
+    walkers_variants = spec.variant or (VariantSpec(name=""),)
+    dicts, labels, scales, durs = [], [], [], []
+    for ci, cp in enumerate(cpaths):
+        for vs in walkers_variants:
+            d = config_mod.load_dict(cp)
+            for k, v in {**spec.overrides, **vs.overrides}.items():
+                config_mod.set_dotted(d, k, v)
+            try:
+                config_mod.config_from_dict(d)
+            except ConfigError as exc:
+                raise ConfigError(f"config {cp}{' variant ' + vs.name if vs.name else ''}: {exc}") from None
+            dicts.append(d)
+            cname = str(spec.config[ci])
+            labels.append(vs.name if (vs.name and len(cpaths) == 1) else
+                          (f"{cname}:{vs.name}" if vs.name else cname))
+            scales.append(vs.magnitude_scale)
+            durs.append(float(vs.overrides.get("push.duration_s", spec.duration_s)))
+    axes = tuple(a for a in spec.axis if a.key not in PUSH_AXES)
+    push_axes = tuple(a for a in spec.axis if a.key in PUSH_AXES)
+    variants, index = [], []
+    for ci, d in enumerate(dicts):
+        for combo in itertools.product(*[range(len(a.values)) for a in axes]):
+            dv = copy.deepcopy(d)
+            for a, j in zip(axes, combo):
+                config_mod.set_dotted(dv, a.key, a.values[j])
+            try:
+                cfg = config_mod.config_from_dict(dv)
+            except ConfigError as exc:
+                vals = ", ".join(f"{a.key} = {a.values[j]:g}" for a, j in zip(axes, combo))
+                raise ConfigError(f"walker {labels[ci]} with {vals}: {exc}") from None
+            variants.append(cfg)
+            index.append((ci,) + combo)
+    key0 = body.model_key(variants[0])
+    for cfg, (ci, *_rest) in zip(variants, index):
+        if body.model_key(cfg) != key0:
+            raise ConfigError(f"walker {labels[ci]} differs from {labels[0]} in [{'], ['.join(body.MODEL_SECTIONS)}] or "
+                              "delays.buffer_ms: the configs of one sweep must share one compiled model")
+    dt = variants[0].sim.dt_s
+    steps_of("horizon_s", spec.horizon_s, dt, allow_zero=False)
+    steps_of("duration_s", spec.duration_s, dt, allow_zero=False)
+    for a in push_axes:
+        for i, v in enumerate(a.values):
+            if v <= 0:
+                raise ConfigError(f"axis '{a.key}' values[{i}] = {v}: a push lasts more than 0 s")
+            steps_of(f"axis '{a.key}' values[{i}]", v, dt, allow_zero=False)
+    sw = Sweep(spec=spec, source=src, path=p, config_paths=cpaths, config_dicts=tuple(dicts), axes=axes,
+               push_axes=push_axes, variants=variants, variant_index=index, dt=dt, labels=tuple(labels),
+               magnitude_scale=tuple(scales), durations=tuple(durs))
+    for i, d in enumerate(durs):
+        steps_of(f"push duration of walker {labels[i]}", d, dt, allow_zero=False)
+    if sw.n_cases > MAX_CASES:
+        raise ConfigError(f"the sweep has {sw.n_cases} cases: more than {MAX_CASES}; split it")
+    return sw
+
+
+def resolve_sweep(path: str | Path | None) -> Path:
+    """A sweep given by path, or by the name of a shipped sweep ('fig5', 'smoke')."""
+    if path is None:
+        raise ConfigError("no sweep file given")
+    p = Path(path)
+    if p.is_file():
+        return p
+    if p.suffix != ".toml" and not p.parent.parts:
+        shipped = config_mod.package_dir("sweeps") / f"{p.name}.toml"
+        if shipped.is_file():
+            return shipped
+    have = sorted(q.stem for q in config_mod.package_dir("sweeps").glob("*.toml"))
+    raise ConfigError(f"sweep file not found: {p}{schema.did_you_mean(p.stem, have)} (shipped sweeps: {', '.join(have)})")
+
+
+def fingerprint(sw: Sweep) -> str:
+    """What the results depend on: sweep text, configs, package version, precision, devices."""
+    h = hashlib.sha256()
+    h.update(sw.source.encode())
+    for d in sw.config_dicts:
+        h.update(json.dumps(d, sort_keys=True, default=str).encode())
+    h.update(f"{__version__}|{np.dtype(walker.native_dtype())}|{jax.default_backend()}|{len(jax.local_devices())}".encode())
+    return h.hexdigest()
+
+
+@dataclasses.dataclass
+class Cases:
+    """The batch of a sweep: parameters and start states (host arrays), and how to read them back."""
+
+    p: Any
+    s: Any
+    grid_shape: tuple[int, ...]
+    n_grid: int
+    control_of: np.ndarray
+    """(n_grid,) index (into the batch) of each case's unpushed control."""
+    steady_of: np.ndarray
+    """(n_grid + n_controls,) (variant, mode) steady-state row of each case."""
+    onset_steps: np.ndarray
+    push_steps: np.ndarray
+    horizon_steps: int
+
+
+def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
+    """Every grid case plus one control per (variant, mode), each from its (variant, mode) steady state."""
+    spec, dt = sw.spec, sw.dt
+    n_modes = len(spec.modes)
+    horizon = steps_of("horizon_s", spec.horizon_s, dt)
+    n_dur = len(sw.push_axes[0].values) if sw.push_axes else 1
+    base = [walker.params_from_config(c, xp=np) for c in sw.variants]
+    acc = spec.acceptance
+    orbit_strides = np.int32(acc.strides if spec.engine.accept_on_orbit else 0)
+    orbit_scale = np.asarray([acc.position, acc.velocity, acc.phase], base[0].push_force.dtype)
+    snap_q, snap_v, snap_phi = (np.asarray(x) for x in (st.state.qpos, st.state.qvel, st.state.phi))
+    rows, pk = [], []
+    n_var = len(sw.variants)
+    T = st.cycle_s.reshape(n_var, n_modes).copy()
+    # A (variant, mode) without a measured cycle (it fell, or too few strides) times its pushes by the
+    # nominal cycle 2 pi / omega; its cases are flagged baseline_ok = 0 (steady state not converged).
+    nominal = np.array([[2 * np.pi / c.cpg.omega_rad_s] * n_modes for c in sw.variants])
+    T = np.where(np.isfinite(T), T, nominal)
+    snap_step = np.asarray(st.state.step).reshape(n_var, n_modes)
+    onset = np.zeros((n_var, n_modes, len(spec.timing_pct)), np.int64)
+    for v in range(n_var):
+        for m in range(n_modes):
+            for ti, pct in enumerate(spec.timing_pct):
+                onset[v, m, ti] = int(round(pct / 100.0 * T[v, m] / dt))
+    cases_p, steady_row, onsets, pushes = [], [], [], []
+    for v, m, ti, fi, di in itertools.product(range(n_var), range(n_modes), range(len(spec.timing_pct)),
+                                              range(len(spec.magnitude_N)), range(n_dur)):
+        start = int(snap_step[v, m]) + int(onset[v, m, ti])
+        dur = sw.push_axes[0].values[di] if sw.push_axes else sw.durations[sw.variant_index[v][0]]
+        nsteps = steps_of("push duration", dur, dt)
+        row = v * n_modes + m
+        cases_p.append(base[v].replace(
+            reset_mode=np.int32(RESET_MODES.index(spec.modes[m])), reset_start=np.int32(0),
+            push_force=np.asarray(spec.magnitude_N[fi] * sw.magnitude_scale[sw.variant_index[v][0]],
+                                  base[v].push_force.dtype), push_start=np.int32(start),
+            push_steps=np.int32(nsteps), stop_step=np.int32(start + horizon),
+            orbit_q=snap_q[row].astype(base[v].orbit_q.dtype), orbit_v=snap_v[row].astype(base[v].orbit_v.dtype),
+            orbit_phi=snap_phi[row].astype(base[v].orbit_phi.dtype), orbit_scale=orbit_scale,
+            orbit_strides=orbit_strides))
+        steady_row.append(v * n_modes + m)
+        onsets.append(onset[v, m, ti])
+        pushes.append(nsteps)
+    n_grid = len(cases_p)
+    max_onset = onset.max(axis=2)
+    for v in range(n_var):
+        for m in range(n_modes):
+            start = int(snap_step[v, m]) + int(max_onset[v, m])
+            cases_p.append(base[v].replace(
+                reset_mode=np.int32(RESET_MODES.index(spec.modes[m])), reset_start=np.int32(0),
+                push_force=np.asarray(0.0, base[v].push_force.dtype), push_start=np.int32(start),
+                push_steps=np.int32(0), stop_step=np.int32(start + horizon)))
+            steady_row.append(v * n_modes + m)
+            onsets.append(max_onset[v, m])
+            pushes.append(0)
+    steady_row = np.asarray(steady_row)
+    per_variant_mode = len(spec.timing_pct) * len(spec.magnitude_N) * n_dur
+    control_of = n_grid + np.arange(n_grid) // per_variant_mode
+    p = engine.batch(cases_p)
+    s = steady_mod.take(st, steady_row)
+    return Cases(p=p, s=s, grid_shape=sw.shape, n_grid=n_grid, control_of=control_of, steady_of=steady_row,
+                 onset_steps=np.asarray(onsets), push_steps=np.asarray(pushes), horizon_steps=horizon)
+
+
+def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,
+        interrupt_after_chunks: int | None = None):
+    """Run (or resume) a sweep into ``out_dir``; returns the results as an ``xarray.Dataset``.
+
+    Raises :class:`ConfigError` if ``out_dir`` holds a finished or a different sweep and ``resume`` is
+    not set, and :class:`mjx_walker.engine.RolloutInterrupted` after saving progress when interrupted.
+    """
+    from . import results
+
+    log = log or (lambda msg: None)
+    out = outputs.prepare_dir(out_dir)
+    res_file = out / "results.nc"
+    fp = fingerprint(sw)
+    if res_file.exists():
+        if not resume:
+            raise ConfigError(f"--out {out}: holds a finished sweep (results.nc); pass --resume to redraw its files "
+                              "without recomputing, or choose a new --out")
+        ds = results.open_results(res_file)
+        if ds.attrs.get("fingerprint") != fp:
+            raise ConfigError(f"--out {out}: its results.nc was made by other inputs; choose a new --out")
+        log("finished already: redrawing boundaries.csv and fig5.png from results.nc (nothing simulated)")
+        results.write_derived(ds, out)
+        return ds
+    marker = out / "sweep.toml"
+    if marker.exists() and not resume:
+        raise ConfigError(f"--out {out}: holds an unfinished sweep; pass --resume to continue it, or choose a new --out")
+    if marker.exists() and (out / "fingerprint").is_file() and (out / "fingerprint").read_text().strip() != fp:
+        raise ConfigError(f"--out {out}: holds a sweep of other inputs (sweep file, configs, version or precision "
+                          "differ); choose a new --out")
+    marker.write_text(sw.source)
+    (out / "fingerprint").write_text(fp + "\n")
+    t0 = time.perf_counter()
+    w = walker.make_walker(sw.variants[0])
+    st = results.load_steady(out / "steady.npz", fp) if (resume and (out / "steady.npz").is_file()) else None
+    if st is None:
+        log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "
+            f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
+        bar = progress.Bar("steady", enabled=progress_bar)
+        st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar)
+        bar.close()
+        results.save_steady(out / "steady.npz", st, sw, fp)
+    bad = [(i, n) for i, n in enumerate(st.converged) if not n]
+    if bad:
+        n_modes = len(sw.spec.modes)
+        names_ = [f"{sw.config_names()[sw.variant_index[i // n_modes][0]]}/{sw.spec.modes[i % n_modes]}" for i, _ in bad]
+        log(f"WARNING: steady state not converged for {', '.join(names_)} (see steady.npz: walking, change_pct); "
+            "their cases are marked baseline_ok = 0")
+    cases = make_cases(sw, st)
+    log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
+    steps = int(cases.onset_steps.max()) + cases.horizon_steps
+    chunk = max(1, steps_of("engine.chunk_s", sw.spec.engine.chunk_s, sw.dt))
+    bar = progress.Bar("sweep", enabled=progress_bar)
+    t_run = time.perf_counter()
+    try:
+        res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=sw.spec.engine.compact,
+                             progress=bar, checkpoint=out / "checkpoint.npz", checkpoint_s=sw.spec.engine.checkpoint_s,
+                             resume=resume, fingerprint=fp, interrupt_after_chunks=interrupt_after_chunks,
+                             unroll=sw.spec.engine.unroll)
+    finally:
+        bar.close()
+    info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
+                steady_wall_s=st.wall_s)
+    ds = results.build(sw, st, cases, res.state, info, fp)
+    results.save(ds, res_file)
+    results.write_derived(ds, out)
+    (out / "checkpoint.npz").unlink(missing_ok=True)
+    return ds

@@ -1,0 +1,188 @@
+"""The batched engine: chunking, early stop, compaction, checkpoints and resume, sharding, CPU safety."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_walker import config, engine, walker
+from mjx_walker.config import ConfigError
+from mjx_walker.state import Outcome
+from mjx_walker.step import step
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def default_cfg():
+    return config.load_config(REPO / "configs" / "default.toml")
+
+
+@pytest.fixture(scope="module")
+def dw(default_cfg):
+    return walker.make_walker(default_cfg)
+
+
+def _pushed_batch(cfg, forces, onset_s=0.2, stop_s=1.5):
+    """Cases of the default walker pushed at ``onset_s`` with each force (some fall fast, some walk)."""
+    dt = cfg.sim.dt_s
+    base = walker.params_from_config(cfg, stop_s=stop_s, xp=np)
+    plist = [base.replace(push_force=np.asarray(f, base.push_force.dtype), push_start=np.int32(round(onset_s / dt)),
+                          push_steps=np.int32(round(0.1 / dt))) for f in forces]
+    return engine.batch(plist)
+
+
+FORCES = [0.0, -3000.0, 40.0, 3000.0, -60.0, -2500.0, 2500.0, 10.0, -4000.0]
+
+
+def test_chunking_divides_the_run():
+    assert engine.chunking(20000, 2000, 10) == (2000, 10)
+    cs, n = engine.chunking(3000, 2000, 10)
+    assert cs * n == 3000 and cs % 10 == 0
+    with pytest.raises(ValueError):
+        engine.chunking(3005, 2000, 10)
+
+
+def test_rollout_equals_a_plain_step_loop(dw, default_cfg):
+    """The engine (chunks, vmap, records) computes exactly what a plain loop of ``step`` does."""
+    p = _pushed_batch(default_cfg, [0.0, -3000.0])
+    s = engine.init_batch(dw, p)
+    n = 600
+    res = engine.rollout(dw, p, s, n, chunk_steps=200, recorder=engine.Recorder(100, engine.lean_sample),
+                         stop_when_done=False)
+    for i in range(2):
+        pi = jax.tree_util.tree_map(lambda x: x[i], p)
+        si = jax.tree_util.tree_map(lambda x: x[i], s)
+        ref = jax.jit(lambda s: jax.lax.fori_loop(0, n, lambda k, s: step(dw, pi, s), s))(si)
+        np.testing.assert_allclose(res.state.qpos[i], np.asarray(ref.qpos), rtol=0, atol=1e-12)
+        assert res.records["qpos"].shape == (2, 6, 9)
+        np.testing.assert_allclose(res.records["qpos"][i, -1], np.asarray(ref.qpos), atol=1e-12)
+    assert res.info["steps_computed"] == 2 * 600
+
+
+def test_compaction_changes_nothing_but_the_work(dw, default_cfg):
+    """Gathering the running cases into smaller batches gives the same outcomes and states (float64),
+    with fewer case-steps computed, and ended cases frozen at their outcome."""
+    p = _pushed_batch(default_cfg, FORCES)
+    s = engine.init_batch(dw, p)
+    steps = 3000
+    full = engine.rollout(dw, p, s, steps, chunk_steps=200, compact=False)
+    comp = engine.rollout(dw, p, s, steps, chunk_steps=200, compact=True, min_bucket=2)
+    np.testing.assert_array_equal(comp.state.outcome, full.state.outcome)
+    np.testing.assert_array_equal(comp.state.outcome_step, full.state.outcome_step)
+    np.testing.assert_allclose(comp.state.qpos, full.state.qpos, rtol=0, atol=1e-9)
+    oc = full.state.outcome
+    assert (oc == Outcome.FELL).sum() >= 4 and (oc == Outcome.WALKING).sum() >= 3  # a real mix
+    assert comp.info["steps_computed"] < full.info["steps_computed"]
+    assert min(comp.info["batch_sizes"]) < len(FORCES)
+    # the survivors ran to their stop step (1.5 s), the fallen ones stopped at their fall
+    walking = oc == Outcome.WALKING
+    assert np.all(comp.state.step[walking] == 3000)
+    assert np.all(comp.state.step[~walking] == comp.state.outcome_step[~walking])
+
+
+def test_interrupted_rollout_resumes_to_the_same_arrays(dw, default_cfg, tmp_path):
+    """Interrupt after 2 chunks (checkpoint written), resume: every final array equals an uninterrupted run."""
+    p = _pushed_batch(default_cfg, FORCES)
+    s = engine.init_batch(dw, p)
+    kw = dict(chunk_steps=200, compact=True, min_bucket=2)
+    ref = engine.rollout(dw, p, s, 3000, **kw)
+    ck = tmp_path / "ck.npz"
+    with pytest.raises(engine.RolloutInterrupted, match="--resume"):
+        engine.rollout(dw, p, s, 3000, checkpoint=ck, fingerprint="abc", interrupt_after_chunks=2, **kw)
+    assert ck.is_file()
+    with pytest.raises(ConfigError, match="other inputs"):
+        engine.rollout(dw, p, s, 3000, checkpoint=ck, fingerprint="xyz", resume=True, **kw)
+    res = engine.rollout(dw, p, s, 3000, checkpoint=ck, fingerprint="abc", resume=True, **kw)
+    assert res.info["resumed_at_chunk"] == 2
+    for a, b in zip(jax.tree_util.tree_leaves(res.state), jax.tree_util.tree_leaves(ref.state)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_snapshot_is_the_state_after_the_last_right_heel_contact(dw, default_cfg):
+    p = _pushed_batch(default_cfg, [0.0])
+    s = engine.init_batch(dw, p)
+    res = engine.rollout(dw, p, s, 3000, chunk_steps=200, snapshot=True)
+    snap = res.snapshot
+    assert int(snap.last_hc[0, 0]) == int(snap.step[0]) - 1  # taken one step after the HC was detected
+    assert int(snap.step[0]) <= 3000 and bool(snap.in_contact[0, 0])
+    assert int(res.state.last_hc[0, 0]) == int(snap.last_hc[0, 0])  # it is the latest one
+
+
+_LARGE = textwrap.dedent("""
+    import sys, json, jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from mjx_walker import config, engine, walker
+    cfg = config.load_config(sys.argv[1], {"sim.jacobian": sys.argv[2]})
+    w = walker.make_walker(cfg)
+    n = int(sys.argv[3])
+    p = engine.batch([walker.params_from_config(cfg, xp=np)] * n)
+    p = p.replace(init_vx=p.init_vx + np.linspace(-0.05, 0.05, n))
+    s = engine.init_batch(w, p)
+    res = engine.rollout(w, p, s, 400, chunk_steps=200, stop_when_done=False)
+    print("RESULT", json.dumps({"blocks": res.info["blocks"], "steps": int(res.state.step.min()),
+                               "x": float(res.state.qpos[:, 0].mean())}))
+""")
+
+
+@pytest.mark.parametrize("jacobian, blocks", [("sparse", 1), ("dense", 5)])
+def test_cpu_batch_over_1000_cases_finishes(tmp_path, jacobian, blocks):
+    """Regression (CPU hang): 1100 cases in one rollout finish. The default (sparse, pure-JAX mass matrix)
+    needs no LAPACK and runs as one batch; with LAPACK in the program (dense) the engine runs blocks of
+    256 cases, since jaxlib 0.10's batched LAPACK kernels deadlock a 2-thread pool on batches this size."""
+    script = tmp_path / "large.py"
+    script.write_text(_LARGE)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, str(script), str(REPO / "configs" / "default.toml"), jacobian, "1100"],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.split("RESULT", 1)[1])
+    assert out["blocks"] == blocks and out["steps"] == 400 and out["x"] > 0.2
+
+
+_SHARDED = textwrap.dedent("""
+    import sys, jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from mjx_walker import config, engine, walker
+    assert len(jax.local_devices()) == int(sys.argv[2]), jax.local_devices()
+    cfg = config.load_config(sys.argv[1])
+    w = walker.make_walker(cfg)
+    dt = cfg.sim.dt_s
+    base = walker.params_from_config(cfg, stop_s=1.0, xp=np)
+    forces = [0.0, -3000.0, 40.0, 3000.0, -60.0]  # 5 cases: padded to a multiple of the devices
+    p = engine.batch([base.replace(push_force=np.asarray(f), push_start=np.int32(400), push_steps=np.int32(200))
+                      for f in forces])
+    s = engine.init_batch(w, p)
+    res = engine.rollout(w, p, s, 2000, chunk_steps=200, compact=True, min_bucket=2)
+    np.savez(sys.argv[3], outcome=res.state.outcome, qpos=res.state.qpos, step=res.state.step,
+             devices=len(res.info["devices"]))
+""")
+
+
+def test_two_forced_cpu_devices_equal_one(tmp_path):
+    """The case axis sharded over 2 (forced) CPU devices gives the outcomes and states of 1 device."""
+    script = tmp_path / "sharded.py"
+    script.write_text(_SHARDED)
+    out = {}
+    for n in (1, 2):
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+                   XLA_FLAGS=f"--xla_force_host_platform_device_count={n}")
+        r = subprocess.run([sys.executable, str(script), str(REPO / "configs" / "default.toml"), str(n),
+                            str(tmp_path / f"d{n}.npz")], env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-3000:]
+        out[n] = np.load(tmp_path / f"d{n}.npz")
+    assert int(out[2]["devices"]) == 2 and int(out[1]["devices"]) == 1
+    np.testing.assert_array_equal(out[1]["outcome"], out[2]["outcome"])
+    np.testing.assert_array_equal(out[1]["step"], out[2]["step"])
+    np.testing.assert_allclose(out[1]["qpos"], out[2]["qpos"], rtol=0, atol=1e-9)
+    assert set(out[1]["outcome"].tolist()) >= {Outcome.WALKING, Outcome.FELL}

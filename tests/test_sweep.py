@@ -1,0 +1,281 @@
+"""Sweeps (paper Sec. 4.2, Fig. 5): sweep files, cases, boundaries, and whole runs of the smoke sweep.
+
+One smoke sweep (2 modes x 2 timings x 3 magnitudes, 2 s horizon, float64) is run once per module
+and reused; a second, multi-walker sweep checks parameter axes and configs inside one batch.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_walker import config, engine, results, schema, steady, sweep, walker
+from mjx_walker.config import ConfigError
+from mjx_walker.state import Outcome
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "sweeps" / "smoke.toml"
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    sw = sweep.load(SMOKE)
+    ds = sweep.run(sw, out, progress_bar=False)
+    return sw, out, ds
+
+
+# --------------------------------------------------------------------------------------------------
+# sweep files
+# --------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.toml")), ids=lambda p: p.stem)
+def test_shipped_sweeps_load(path):
+    sw = sweep.load(path)
+    assert sw.n_cases >= 1 and sw.dims[:1] == ("config",)
+
+
+def test_fig5_sweep_is_the_papers_experiment():
+    """All four modes, timings every <= 5 %, magnitudes every <= 5 N of both signs, 0.1 s, 30 s, >= 16,000 cases."""
+    sw = sweep.load("fig5")
+    s = sw.spec
+    assert s.modes == ("none", "contact", "off", "both") and s.duration_s == 0.1 and s.horizon_s == 30.0
+    assert max(np.diff(s.timing_pct)) <= 5 and max(np.diff(s.magnitude_N)) <= 5
+    assert min(s.magnitude_N) < 0 < max(s.magnitude_N) and 0.0 in s.magnitude_N
+    assert sw.n_cases >= 16000
+
+
+def _mutated(tmp_path, edit, name="s.toml"):
+    text = SMOKE.read_text()
+    text = edit(text)
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (lambda t: t.replace("horizon_s = 2.0", "horizn_s = 2.0"), "unknown key 'horizn_s'; did you mean 'horizon_s'"),
+    (lambda t: t.replace("horizon_s = 2.0", 'horizon_s = "long"'), "horizon_s = 'long': must be a number"),
+    (lambda t: t.replace("horizon_s = 2.0", "horizon_s = -2.0"), "horizon_s = -2.0: allowed range is (0, 3600] s"),
+    (lambda t: t.replace("horizon_s = 2.0", "horizon_s = 2.0001"), "horizon_s = 2.0001 s: must be a whole number of steps"),
+    (lambda t: t.replace("timing_pct = [0, 50]", "timing_pct = []"), "timing_pct = []: must list at least one value"),
+    (lambda t: t.replace("timing_pct = [0, 50]", "timing_pct = [50, 0]"), "timing_pct = [50.0, 0.0]: must be strictly increasing"),
+    (lambda t: t.replace("timing_pct = [0, 50]", "timing_pct = { start = 50, stop = 0, step = 5 }"),
+     "stop = 0 is below start = 50 (an inverted range)"),
+    (lambda t: t.replace("timing_pct = [0, 50]", "timing_pct = { start = 0, stop = 52, step = 5 }"),
+     "stop = 52 is not start + k * step"),
+    (lambda t: t.replace("timing_pct = [0, 50]", "timing_pct = { start = 0, stop = 50 }"), "missing key 'timing_pct.step'"),
+    (lambda t: t.replace("timing_pct = [0, 50]", "timing_pct = [0, 100]"), "each must be below 100 %"),
+    (lambda t: t.replace('modes = ["none", "both"]', 'modes = ["none", "bothh"]'), "did you mean 'both'"),
+    (lambda t: t.replace('modes = ["none", "both"]', 'modes = "none"'), "must be a list of strings"),
+    (lambda t: t.replace('config = "default"', 'config = "defualt"'), "did you mean 'default'"),
+    (lambda t: t + '\n[[axis]]\nkey = "body.mass_kg"\nvalues = [50, 60]\n', "defines the compiled model"),
+    (lambda t: t + '\n[[axis]]\nkey = "controller.kapa"\nvalues = [50, 60]\n', "did you mean 'kappa'"),
+    (lambda t: t + '\n[[axis]]\nkey = "controller.kappa"\nvalues = [-5]\n', "(controller.kappa) = -5.0: allowed range is [0, 10000]"),
+    (lambda t: t + '\n[[axis]]\nkey = "push.force_N"\nvalues = [5]\n', "use magnitude_N / timing_pct"),
+    (lambda t: t.replace('"outcome.stall_window_s" = 1.0', '"outcome.stall_windw_s" = 1.0'), "did you mean 'stall_window_s'"),
+    (lambda t: t.replace('"outcome.stall_window_s" = 1.0', '"outcome.stall_window_s" = 1.0001'),
+     "outcome.stall_window_s = 1.0001 s: must be a whole number of steps"),
+    (lambda t: t.replace("[steady]", "[stedy]"), "unknown key 'stedy'; did you mean 'steady'"),
+    (lambda t: t.replace("settle_s = 2.0", "settle_s = nan"), "must be a finite number"),
+    (lambda t: t.replace("strides = 2", "strides = 2.5"), "steady.strides = 2.5: must be an integer in [2, 100]"),
+    (lambda t: t + "\n[[variant]]\nname = \"a\"\n[[variant]]\nname = \"a\"\n", "'a' is given twice"),
+])
+def test_bad_sweep_files_are_rejected_naming_the_field(tmp_path, edit, fragment):
+    with pytest.raises(ConfigError) as exc:
+        sweep.load(_mutated(tmp_path, edit))
+    assert fragment in str(exc.value)
+
+
+def test_unreadable_sweep_files_are_config_errors(tmp_path):
+    p = tmp_path / "bin.toml"
+    p.write_bytes(b"\xff\xfe\x00garbage\x80")
+    with pytest.raises(ConfigError, match="not a UTF-8 text file"):
+        sweep.load(p)
+    p.write_text("modes = [\n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        sweep.load(p)
+    with pytest.raises(ConfigError, match="sweep file not found"):
+        sweep.load(tmp_path / "nope.toml")
+
+
+def test_ranges_expand_inclusively():
+    meta = {"kind": "grid", "lo": -1e4, "hi": 1e4, "unit": "N", "max_len": 1000}
+    assert schema.check_value("m", {"start": -10, "stop": 10, "step": 5}, meta) == (-10.0, -5.0, 0.0, 5.0, 10.0)
+    assert schema.check_value("m", {"start": 0, "stop": 97.5, "step": 2.5}, meta)[-1] == 97.5
+    assert schema.check_value("m", [1, 2.5], meta) == (1.0, 2.5)
+
+
+def test_command_line_sets_reach_sweep_and_walker_keys():
+    sw = sweep.load(SMOKE, ["horizon_s=1.5", "steady.settle_s=1.0", "controller.kappa=180"])
+    assert sw.spec.horizon_s == 1.5 and sw.spec.steady.settle_s == 1.0
+    assert sw.variants[0].controller.kappa == 180.0
+    with pytest.raises(ConfigError, match="kappa"):
+        sweep.load(SMOKE, ["controller.kappa=-1"])
+
+
+# --------------------------------------------------------------------------------------------------
+# boundaries
+# --------------------------------------------------------------------------------------------------
+
+def _ds(outcomes, mags):
+    import xarray as xr
+
+    o = np.asarray(outcomes, np.int8)[None, None, None, :]
+    return xr.Dataset({"outcome": (("config", "mode", "timing_pct", "magnitude_N"), o),
+                       "baseline_ok": (("config", "mode", "timing_pct", "magnitude_N"), np.ones_like(o))},
+                      coords={"config": ["w"], "mode": ["none"], "timing_pct": [30.0], "magnitude_N": mags})
+
+
+W, F, U, S = Outcome.WALKING, Outcome.FELL, Outcome.UNSTABLE, Outcome.STALLED
+
+
+@pytest.mark.parametrize("outcomes, lower, upper, flags", [
+    ([F, W, W, W, W, F], -10.0, 10.0, dict(lower_contiguous=True, upper_contiguous=True, lower_bracketed=True,
+                                           upper_bracketed=True)),
+    ([F, W, W, W, F, W], -10.0, 5.0, dict(upper_contiguous=False, upper_bracketed=False)),  # edge survived
+    ([W, W, W, W, W, W], -15.0, 15.0, dict(lower_bracketed=False, upper_bracketed=False)),
+    ([F, U, W, W, S, F], -5.0, 5.0, dict(n_unstable=1, n_stalled=1, lower_bracketed=True)),
+    ([F, F, W, W, F, F], -5.0, 5.0, dict()),
+])
+def test_boundaries_are_the_largest_pushes_survived_contiguously(outcomes, lower, upper, flags):
+    mags = [-15.0, -10.0, -5.0, 5.0, 10.0, 15.0]
+    row, = results.boundaries(_ds(outcomes, mags))
+    assert (row["lower_N"], row["upper_N"]) == (lower, upper)
+    for k, v in flags.items():
+        assert row[k] == v, k
+
+
+def test_nothing_survived_on_a_side_is_a_zero_limit():
+    row, = results.boundaries(_ds([F, F, W, F], [-10.0, -5.0, 0.0, 5.0]))
+    assert row["lower_N"] == 0.0 and row["upper_N"] == 0.0 and row["lower_bracketed"]
+
+
+# --------------------------------------------------------------------------------------------------
+# cases and whole runs
+# --------------------------------------------------------------------------------------------------
+
+def test_cases_start_from_their_modes_steady_state(smoke):
+    """Onsets are % of each mode's own steady cycle after its heel contact; one control per mode."""
+    sw, out, ds = smoke
+    st = results.load_steady(out / "steady.npz", ds.attrs["fingerprint"])
+    cases = sweep.make_cases(sw, st)
+    n_modes = len(sw.spec.modes)
+    assert cases.n_grid == sw.n_cases and len(cases.steady_of) == sw.n_cases + n_modes
+    p = cases.p
+    for i in range(cases.n_grid):
+        row = cases.steady_of[i]
+        mode = sw.spec.modes[row % n_modes]
+        ti = (i // len(sw.spec.magnitude_N)) % len(sw.spec.timing_pct)
+        T = st.cycle_s[row]
+        assert int(p.reset_mode[i]) == config.RESET_MODES.index(mode)
+        assert int(p.push_start[i]) == int(st.state.step[row]) + round(sw.spec.timing_pct[ti] / 100 * T / sw.dt)
+        assert int(p.push_steps[i]) == round(0.1 / sw.dt)
+        assert int(p.stop_step[i]) == int(p.push_start[i]) + round(sw.spec.horizon_s / sw.dt)
+        np.testing.assert_array_equal(cases.s.qpos[i], st.state.qpos[row])
+    assert np.all(p.push_force[cases.n_grid:] == 0)
+    assert np.allclose(ds["onset_pct"].sel(timing_pct=50.0).values, 50.0, atol=0.1)
+
+
+def test_smoke_run_writes_labelled_results(smoke):
+    sw, out, ds = smoke
+    for f in ("results.nc", "boundaries.csv", "fig5.png", "steady.npz", "sweep.toml"):
+        assert (out / f).stat().st_size > 0, f
+    assert not (out / "checkpoint.npz").exists()
+    assert ds["outcome"].dims == ("config", "mode", "timing_pct", "magnitude_N")
+    assert list(ds["mode"].values) == ["none", "both"]
+    for k in ("mjx_walker_version", "jax_version", "mujoco_version", "device", "dtype", "wall_s", "compile_s",
+              "run_s", "sweep_toml", "config_toml_0"):
+        assert k in ds.attrs, k
+    assert ds.attrs["dtype"] == "float64"
+    again = results.open_results(out)  # one call opens it
+    np.testing.assert_array_equal(again["outcome"].values, ds["outcome"].values)
+    # The unpushed case walks; its phase shift against the unpushed control is 0 where it ends on the
+    # control's step (the latest timing) and within the steady cycle's error elsewhere (smoke: 3 s steady).
+    zero = ds.sel(magnitude_N=0.0)
+    assert (zero["outcome"].values == Outcome.WALKING).all() and (ds["baseline_ok"].values == 1).all()
+    assert np.all(zero["phase_shift_pct"].sel(timing_pct=50.0).values == 0.0)
+    assert np.all(np.abs(zero["phase_shift_pct"].values) < 1.0)
+    # Contact times are after the onset and within 5 s; survivors stepped on after the push.
+    ct = ds["contact_times_s"].values
+    assert np.nanmin(ct) > 0 and np.nanmax(ct) <= 5.0
+    assert (ds["strides_after_push"].values[ds["survived"].values == 1] >= 1).all()
+    csv_rows = (out / "boundaries.csv").read_text().splitlines()
+    assert csv_rows[0].startswith("config,mode,timing_pct,lower_N,upper_N")
+    assert len(csv_rows) == 1 + 2 * 2
+
+
+def test_batched_cases_equal_cases_run_one_by_one(smoke):
+    """The sweep's batched rollout gives each case the outcome and state it gets alone (float64)."""
+    sw, out, ds = smoke
+    st = results.load_steady(out / "steady.npz", ds.attrs["fingerprint"])
+    cases = sweep.make_cases(sw, st)
+    w = walker.make_walker(sw.variants[0])
+    steps = int(cases.onset_steps.max()) + cases.horizon_steps
+    flat = ds["outcome"].values.reshape(-1)
+    for i in (0, 4, 9):
+        one = lambda x: np.asarray(x)[i:i + 1]
+        res = engine.rollout(w, jax.tree_util.tree_map(one, cases.p), jax.tree_util.tree_map(one, cases.s), steps,
+                             chunk_steps=1000)
+        assert int(res.state.outcome[0]) == int(flat[i])
+        t = (int(res.state.outcome_step[0]) - int(cases.p.push_start[i])) * sw.dt if flat[i] else np.nan
+        np.testing.assert_allclose(t, ds["outcome_time_s"].values.reshape(-1)[i], equal_nan=True)
+        np.testing.assert_allclose(float(res.state.tally.min_hat_z[0]), ds["min_hat_height_m"].values.reshape(-1)[i],
+                                   rtol=0, atol=1e-9)
+
+
+def test_interrupted_sweep_resumes_to_the_same_results(smoke, tmp_path):
+    """Interrupted after one chunk, resumed: the result arrays equal the uninterrupted run's. A finished
+    run is never recomputed."""
+    sw, out, ds = smoke
+    d = tmp_path / "run"
+    with pytest.raises(engine.RolloutInterrupted):
+        sweep.run(sw, d, progress_bar=False, interrupt_after_chunks=1)
+    assert (d / "checkpoint.npz").is_file() and (d / "steady.npz").is_file() and not (d / "results.nc").exists()
+    with pytest.raises(ConfigError, match="--resume"):
+        sweep.run(sw, d, progress_bar=False)
+    ds2 = sweep.run(sw, d, resume=True, progress_bar=False)
+    assert ds2.attrs["resumed_at_chunk"] == 1
+    for v in ds.data_vars:
+        np.testing.assert_array_equal(ds2[v].values, ds[v].values, err_msg=v)
+    with pytest.raises(ConfigError, match="finished sweep"):
+        sweep.run(sw, d, progress_bar=False)
+    msgs = []
+    sweep.run(sw, d, resume=True, progress_bar=False, log=msgs.append)
+    assert any("nothing simulated" in m for m in msgs)
+
+
+@pytest.fixture(scope="module")
+def multi(smoke, tmp_path_factory):
+    """The smoke grid over two configs (the same walker twice) and a kappa axis, in one batch."""
+    out = tmp_path_factory.mktemp("multi")
+    text = SMOKE.read_text().replace('config = "default"', f'config = ["default", "{ROOT / "configs" / "default.toml"}"]')
+    text += '\n[[axis]]\nkey = "controller.kappa"\nvalues = [120.0, 190.0]\n'
+    p = out / "multi.toml"
+    p.write_text(text)
+    sw = sweep.load(p)
+    return sw, sweep.run(sw, out / "run", progress_bar=False)
+
+
+def test_several_configs_in_one_sweep_equal_separate_sweeps(smoke, multi):
+    _, _, ds = smoke
+    sw, dm = multi
+    assert dm["outcome"].dims == ("config", "controller.kappa", "mode", "timing_pct", "magnitude_N")
+    for c in dm["config"].values:
+        part = dm.sel(config=c, **{"controller.kappa": 190.0})
+        np.testing.assert_array_equal(part["outcome"].values, ds["outcome"].values[0])
+        np.testing.assert_allclose(part["min_hat_height_m"].values, ds["min_hat_height_m"].values[0], atol=1e-9)
+
+
+def test_a_parameter_axis_changes_outcomes_per_case_in_one_batch(multi):
+    sw, dm = multi
+    a = dm.sel(**{"controller.kappa": 190.0})
+    b = dm.sel(**{"controller.kappa": 120.0})
+    assert not np.array_equal(a["min_hat_height_m"].values, b["min_hat_height_m"].values)
+    assert not np.allclose(a["cycle_s"].values, b["cycle_s"].values, rtol=0, atol=1e-6)  # its own steady state
+    rows = results.boundaries(dm)
+    assert {r["controller.kappa"] for r in rows} == {190.0, 120.0}
