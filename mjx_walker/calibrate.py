@@ -394,8 +394,8 @@ def parse_seeds(text_value: str | None, default: int) -> list[int]:
                 out.append(int(part))
     except ValueError:
         raise ConfigError(f"--seeds {text_value!r}: expected e.g. 1-8 or 1,3,5 (at most 1000 seeds)") from None
-    if any(not 0 <= s < 2 ** 31 for s in out) or len(set(out)) != len(out) or not out:
-        raise ConfigError(f"--seeds {text_value!r}: seeds must be distinct integers in [0, 2^31)")
+    if any(not 0 <= s < 2 ** 31 for s in out) or len(set(out)) != len(out) or not out or len(out) > 1000:
+        raise ConfigError(f"--seeds {text_value!r}: seeds must be 1 to 1000 distinct integers in [0, 2^31)")
     return out
 
 

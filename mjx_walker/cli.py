@@ -74,6 +74,12 @@ def _parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plot", help="redraw a run's figures from its results files (never simulates)")
     pl.add_argument("dir", help="a sweep or response run directory")
+    co = sub.add_parser("compare", help="how two sweeps of the same grid differ (precision, early acceptance, GPUs)")
+    co.add_argument("a", help="run directory (the reference)")
+    co.add_argument("b", help="run directory")
+    co.add_argument("--out", default=None, help="write the comparison as JSON here")
+    fi = sub.add_parser("findings", help="the paper's three Fig. 5 findings per walker, from a sweep's results.nc")
+    fi.add_argument("dir", help="a finished sweep run directory (all four reset modes)")
 
     w = sub.add_parser("walk", help="run one walker and write metrics, trajectory, steady state and figures")
     w.add_argument("--config", default=None, help="walker TOML (default: the shipped configs/default.toml)")
@@ -156,6 +162,25 @@ def main(argv: list[str] | None = None) -> int:
             return _sweep(args)
         if args.command == "plot":
             return _plot(args)
+        if args.command == "compare":
+            from . import results
+
+            c = results.compare(results.open_results(args.a), results.open_results(args.b))
+            if args.out:
+                from .outputs import check_file_target
+
+                check_file_target(args.out).write_text(json.dumps(c, indent=2, default=float) + "\n")
+            print(json.dumps({k: v for k, v in c.items() if k != "moved"}))
+            return 0
+        if args.command == "findings":
+            from . import findings
+
+            try:
+                rows = findings.write(args.dir)
+            except ValueError as exc:
+                raise ConfigError(f"findings {args.dir}: {exc}") from None
+            print(findings.markdown(rows))
+            return 0
         if args.command == "walk":
             from .config import load_config
             from .walk import walk

@@ -35,7 +35,7 @@ def steps_of(path: str, seconds: float, dt: float, allow_zero: bool = True) -> i
     """``seconds`` as a whole number of steps of ``dt``; anything else is an error (never rounded)."""
     n = seconds / dt
     k = round(n)
-    if abs(n - k) > 1e-6 * max(1.0, abs(n)):
+    if abs(n - k) > 1e-9 * max(1.0, abs(n)):  # float noise only (1e-6 let 0.1 step through at 1e5 steps)
         raise ConfigError(f"{path} = {seconds!r} s: must be a whole number of steps of sim.dt_s = {dt!r} s "
                           f"(nearest: {k * dt!r} or {(k + (1 if n > k else -1)) * dt!r} s)")
     if k == 0 and not allow_zero and seconds != 0:
@@ -453,6 +453,14 @@ def default_config_path() -> Path:
     return path
 
 
+def is_file(p: Path) -> bool:
+    """``p.is_file()``, False (not an ``OSError``) for a name the OS refuses, e.g. one too long."""
+    try:
+        return p.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def resolve_config(name: str, base_dir: str | Path | None = None) -> Path:
     """A walker config given by name (``"default"``, ``"ensemble/w01"``: a shipped config) or by path
     (relative to ``base_dir``, e.g. the sweep file's folder, then to the working directory)."""
@@ -469,7 +477,7 @@ def resolve_config(name: str, base_dir: str | Path | None = None) -> Path:
         if base_dir is not None:
             candidates.append(Path(base_dir) / f"{name}.toml")
     for c in candidates:
-        if c.is_file():
+        if is_file(c):
             return c.resolve()
     shipped = sorted(str(q.relative_to(package_dir("configs")).with_suffix(""))
                      for q in package_dir("configs").rglob("*.toml"))

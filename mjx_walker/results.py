@@ -284,3 +284,34 @@ def write_derived(ds, out: str | Path) -> None:
     out = Path(out)
     write_boundaries(ds, out / "boundaries.csv")
     plots.fig5(ds, out / "fig5.png")
+
+
+def compare(a, b) -> dict:
+    """How two results of the same grid differ (e.g. float32 vs float64, early acceptance vs the full
+    horizon, two GPUs): outcome codes, survival flips (and how many sit next to a limit: a neighbour
+    along magnitude has another survival in either run), and limits that moved."""
+    if a["outcome"].shape != b["outcome"].shape:
+        raise ConfigError(f"the results have different grids: {dict(a['outcome'].sizes)} vs {dict(b['outcome'].sizes)}")
+    A, B = a["outcome"].values, b["outcome"].values
+    sa, sb = A == Outcome.WALKING, B == Outcome.WALKING
+    near = np.zeros_like(sa)
+    for s in (sa, sb):
+        d = s[..., 1:] != s[..., :-1]
+        near[..., 1:] |= d
+        near[..., :-1] |= d
+    flip = sa != sb
+    ra, rb = boundaries(a), boundaries(b)
+    moved = [dict({k: v for k, v in x.items() if k not in ("lower_N", "upper_N")},
+                  lower_N=[x["lower_N"], y["lower_N"]], upper_N=[x["upper_N"], y["upper_N"]])
+             for x, y in zip(ra, rb) if (x["lower_N"], x["upper_N"]) != (y["lower_N"], y["upper_N"])]
+    step = float(np.min(np.diff(a["magnitude_N"].values))) if a.sizes["magnitude_N"] > 1 else np.nan
+    out = {"cases": int(A.size), "outcome_codes_differ": int((A != B).sum()), "survival_flips": int(flip.sum()),
+           "flips_next_to_a_limit": int((flip & near).sum()), "flips_elsewhere": int((flip & ~near).sum()),
+           "limits": len(ra), "limits_moved": len(moved),
+           "largest_move_N": float(max((max(abs(m["lower_N"][0] - m["lower_N"][1]), abs(m["upper_N"][0] - m["upper_N"][1]))
+                                        for m in moved), default=0.0)), "grid_step_N": step, "moved": moved}
+    if "accepted_early" in b and int(b["accepted_early"].sum()):
+        acc = b["accepted_early"].values == 1
+        out["accepted_early"] = int(acc.sum())
+        out["accepted_but_failed_in_a"] = int((acc & ~sa).sum())
+    return out

@@ -22,6 +22,7 @@ rounded or defaulted silently.
 from __future__ import annotations
 
 import dataclasses
+import decimal
 import difflib
 import math
 import tomllib
@@ -122,7 +123,11 @@ def did_you_mean(key: str, options) -> str:
 
 def _show(value: Any) -> str:
     """repr of a value for a message, shortened (a 400-digit integer must not flood the terminal)."""
-    r = repr(value)
+    try:
+        r = repr(value)
+    except ValueError:  # an integer beyond sys.get_int_max_str_digits() (4300 digits) cannot be printed
+        r = (f"<an integer of about {value.bit_length() * 3 // 10 + 1} digits>" if isinstance(value, int)
+             else f"<a {type(value).__name__} holding an integer too long to print>")
     return r if len(r) <= 60 else r[:40] + f"...({len(r)} characters)"
 
 
@@ -234,13 +239,16 @@ def check_grid(path: str, value: Any, meta: Mapping[str, Any]) -> tuple[float, .
         if stop < start:
             raise ConfigError(f"{path}: stop = {stop:g} is below start = {start:g} (an inverted range)")
         n = (stop - start) / step
+        if not n < meta["max_len"]:  # also n = inf (a step far below the range): round(inf) would overflow
+            raise ConfigError(f"{path}: {n + 1:.6g} values, more than the {meta['max_len']} allowed")
         k = round(n)
         if abs(n - k) > 1e-9 * max(1.0, n):
             raise ConfigError(f"{path}: stop = {stop:g} is not start + k * step (start {start:g}, step {step:g}); "
                               f"the nearest stops are {start + math.floor(n) * step:g} and {start + math.ceil(n) * step:g}")
         if k + 1 > meta["max_len"]:
             raise ConfigError(f"{path}: {k + 1} values, more than the {meta['max_len']} allowed")
-        return tuple(float(round(start + i * step, 9)) for i in range(int(k) + 1))
+        d0, ds = decimal.Decimal(repr(start)), decimal.Decimal(repr(step))  # start + i step as written, exactly:
+        return tuple(float(d0 + i * ds) for i in range(int(k) + 1))  # no float noise, nothing rounded
     if isinstance(value, (list, tuple)):
         if not value:
             raise ConfigError(f"{path} = []: must list at least one value")

@@ -317,11 +317,11 @@ def resolve_sweep(path: str | Path | None) -> Path:
     if path is None:
         raise ConfigError("no sweep file given")
     p = Path(path)
-    if p.is_file():
+    if config_mod.is_file(p):
         return p
     if p.suffix != ".toml" and not p.parent.parts:
         shipped = config_mod.package_dir("sweeps") / f"{p.name}.toml"
-        if shipped.is_file():
+        if config_mod.is_file(shipped):
             return shipped
     have = sorted(q.stem for q in config_mod.package_dir("sweeps").glob("*.toml"))
     raise ConfigError(f"sweep file not found: {p}{schema.did_you_mean(p.stem, have)} (shipped sweeps: {', '.join(have)})")

@@ -15,8 +15,8 @@ def test_halving_dt_changes_cycle_and_duty_by_less_than_one_percent(default_conf
     out = {}
     for dt in (5e-4, 2.5e-4):
         cfg = load_config(default_config_path, {"sim.dt_s": dt, "walk.steady_cycles": 5})
-        m = walk.walk(cfg, reset="none", seconds=8.0, progress=False, figures=False)
-        assert m["outcome"] == "walking", f"dt {dt}: {m['outcome']} at {m['fall_time_s']} s"
+        m = walk.walk(cfg, reset="none", seconds=8.0, progress_bar=False, figures=False)
+        assert m["outcome"] == "walking", f"dt {dt}: {m['outcome']} at {m['outcome_time_s']} s"
         out[dt] = m
     a, b = out[5e-4], out[2.5e-4]
     for key in ("cycle_s", "duty_factor"):

@@ -1,0 +1,191 @@
+"""Beyond the paper, and the analyses on top of sweeps: delays, activation dynamics, the friction limit,
+Fig. 6 responses, the findings table, and the MuJoCo C baseline."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_walker import baseline, config, contact, delays, engine, findings, response, steady, walker
+from mjx_walker.state import Outcome
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = ROOT / "configs" / "default.toml"
+
+
+# --------------------------------------------------------------------------------------------------
+# delays and activation dynamics
+# --------------------------------------------------------------------------------------------------
+
+def test_a_delay_of_n_steps_shifts_the_signal_by_exactly_n_steps():
+    buf = jnp.full((6, 2), -1.0)  # a history of 5 steps (+ the current one), initial value -1
+    for d in (0, 1, 3, 5):
+        b = buf
+        out = []
+        for n in range(20):
+            b, y = delays.delayed(b, jnp.asarray(n), jnp.full(2, float(n)), jnp.asarray(d))
+            out.append(float(y[0]))
+        expect = [float(n - d) if n >= d else -1.0 for n in range(20)]
+        assert out == expect, (d, out)
+    empty = jnp.zeros((0, 2))
+    b, y = delays.delayed(empty, jnp.asarray(3), jnp.ones(2), jnp.asarray(0))
+    assert b.shape == (0, 2) and float(y[0]) == 1.0  # no history compiled: the signal itself
+
+
+def _run(cfg, plist, steps=600):
+    w = walker.make_walker(cfg)
+    p = engine.batch(plist)
+    return engine.rollout(w, p, engine.init_batch(w, p), steps, chunk_steps=200, stop_when_done=False).state
+
+
+@pytest.fixture(scope="module")
+def delay_runs():
+    """The default walker without a history, and with a 20 ms history and per-case delays 0 / 10 / 20 ms
+    of each kind, plus activation dynamics, all in one batch (0.3 s)."""
+    cfg0 = config.load_config(DEFAULT)
+    cfg = config.load_config(DEFAULT, {"delays.buffer_ms": 20.0})
+    base0 = walker.params_from_config(cfg0, xp=np)
+    base = walker.params_from_config(cfg, xp=np)
+    n = lambda ms: np.int32(round(ms / 1000 / cfg.sim.dt_s))
+    both = walker.with_reset(base, "both", 0)
+    both = both.replace(reset_mode=np.asarray(both.reset_mode), reset_start=np.asarray(both.reset_start))
+    cases = [base,
+             base.replace(delay_prop=n(10)), base.replace(delay_prop=n(20)),
+             both.replace(delay_contact=n(20)), base.replace(delay_motor=n(10)),
+             base.replace(act_dynamics=np.asarray(1.0, base.act_dynamics.dtype)),
+             both, base.replace(delay_contact=n(20))]
+    return _run(cfg0, [base0]), _run(cfg, cases)
+
+
+def test_zero_delays_leave_the_step_unchanged_bit_for_bit(delay_runs):
+    none, with_buffer = delay_runs
+    for a, b in ((none.qpos[0], with_buffer.qpos[0]), (none.qvel[0], with_buffer.qvel[0]),
+                 (none.phi[0], with_buffer.phi[0]), (none.act[0], with_buffer.act[0])):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_per_case_delays_change_behaviour_inside_one_batch(delay_runs):
+    _, s = delay_runs
+    q = s.qpos
+    for i in (1, 2, 4, 5):
+        assert np.abs(q[i] - q[0]).max() > 1e-6, f"case {i} behaves as the undelayed case"
+    assert np.abs(q[1] - q[2]).max() > 1e-6  # 10 ms and 20 ms differ too
+    assert np.abs(q[3] - q[6]).max() > 1e-6  # a late contact signal changes the resets
+    # The contact delay only acts through the resets: without reset the walk is unchanged by it.
+    np.testing.assert_array_equal(q[7], q[0])
+
+
+def test_delays_must_fit_the_compiled_history():
+    with pytest.raises(config.ConfigError, match="must be <= delays.buffer_ms"):
+        config.load_config(DEFAULT, {"delays.motor_ms": 10.0})
+    with pytest.raises(config.ConfigError, match="whole number of steps"):
+        config.load_config(DEFAULT, {"delays.buffer_ms": 10.2})
+
+
+# --------------------------------------------------------------------------------------------------
+# friction limit
+# --------------------------------------------------------------------------------------------------
+
+def test_coulomb_limit_caps_the_horizontal_force_and_slides_the_anchor():
+    rng = np.random.default_rng(0)
+    n = 200
+    x, z = rng.normal(0, 0.02, n), -np.abs(rng.normal(0, 0.004, n))
+    vx, vz = rng.normal(0, 0.5, n), rng.normal(0, 0.1, n)
+    anchor, prev = x + rng.normal(0, 0.02, n), np.ones(n, bool)
+    k = dict(kx=5000.0, cx=100.0, kz=25000.0, cz=500.0)
+    fx0, fz0, a0, t0 = contact.point_forces(x, z, vx, vz, anchor, prev, **k)
+    fx, fz, a, t = contact.point_forces(x, z, vx, vz, anchor, prev, mu=0.6, **k)
+    np.testing.assert_array_equal(fz, fz0)
+    assert np.all(np.abs(fx) <= 0.6 * fz + 1e-12)
+    capped = np.abs(fx0) > 0.6 * fz0
+    assert capped.sum() > 20 and (~capped).sum() > 20  # the sample has both
+    np.testing.assert_array_equal(fx[~capped], fx0[~capped])
+    np.testing.assert_array_equal(a[~capped], a0[~capped])
+    # sliding: the moved anchor gives exactly the capped force with the same spring-damper
+    np.testing.assert_allclose(-5000.0 * (x[capped] - a[capped]) - 100.0 * vx[capped], fx[capped], atol=1e-9)
+    # mu = 0 is "no limit" (the default), identical to the unlimited ground, in numpy and in JAX
+    fxj, *_ = contact.point_forces(*(jnp.asarray(v) for v in (x, z, vx, vz, anchor, prev)), mu=jnp.asarray(0.0), **k)
+    np.testing.assert_allclose(np.asarray(fxj), fx0, atol=1e-12)
+    assert config.load_config(DEFAULT).ground.mu == 0.0
+
+
+# --------------------------------------------------------------------------------------------------
+# Fig. 6 responses
+# --------------------------------------------------------------------------------------------------
+
+def test_response_contact_bars_match_the_recorded_trajectory(tmp_path):
+    spec = steady.SteadySpec(settle_s=2.0, after_switch_s=3.0, strides=2, tolerance_pct=5.0)
+    doc = response.run(None, tmp_path, reset="both", magnitude=40.0, timing=30.0, seconds=3.0, progress_bar=False,
+                       steady_spec=spec)
+    for f in ("fig6.png", "response.json", "response.npz"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    z = np.load(tmp_path / "response.npz")
+    case = doc["cases"][0]
+    assert json.loads((tmp_path / "response.json").read_text())["cases"][0]["magnitude_N"] == 40.0
+    t = z["t"]
+    dt_rec = float(t[1] - t[0])
+    for i, times in ((1, case["contact_times_s"]), (0, case["unpushed_contact_times_s"])):
+        c = z["in_contact"][i][:, 0]
+        rising = t[1:][c[1:] & ~c[:-1]]
+        for tc in times:
+            if tc <= t[0]:
+                continue  # the steady heel contact itself, before the first sample
+            assert np.min(np.abs(rising - tc)) <= dt_rec + 1e-9, (i, tc)
+    shifts = case["contact_shift_s"]
+    after_p = [x for x in case["contact_times_s"] if x > case["onset_s"]]
+    after_u = [x for x in case["unpushed_contact_times_s"] if x > case["onset_s"]]
+    assert shifts == pytest.approx([a - b for a, b in zip(after_p, after_u)])
+    assert case["hat_speed_m_s"]["max"] > case["hat_speed_m_s"]["unpushed_mean"]  # pushed forward: faster
+    response.redraw(tmp_path)  # from the files alone
+
+
+# --------------------------------------------------------------------------------------------------
+# findings and the MuJoCo C baseline
+# --------------------------------------------------------------------------------------------------
+
+def _limits_ds(limits):
+    """A results-like Dataset whose boundaries are ``limits[mode] = (lower, upper)`` at 3 timings."""
+    import xarray as xr
+
+    mags = np.arange(-100.0, 101.0, 10.0)
+    modes = list(limits)
+    oc = np.ones((1, len(modes), 3, mags.size), np.int8)
+    for j, m in enumerate(modes):
+        lo, up = limits[m]
+        oc[0, j, :, (mags >= lo) & (mags <= up)] = Outcome.WALKING
+    dims = ("config", "mode", "timing_pct", "magnitude_N")
+    return xr.Dataset({"outcome": (dims, oc), "baseline_ok": (dims, np.ones_like(oc))},
+                      coords={"config": ["w"], "mode": modes, "timing_pct": [0.0, 30.0, 60.0], "magnitude_N": mags})
+
+
+def test_findings_follow_their_definitions():
+    row, = findings.table(_limits_ds({"none": (-40, 50), "contact": (-80, 50), "off": (-40, 70), "both": (-60, 90)}))
+    assert row["a"]["holds"] and row["a"]["mean_N"] == 40.0 and row["a"]["timings_wider"] == 3
+    assert row["b"]["holds"] and row["b"]["mean_N"] == 20.0
+    assert row["c_holds"] and (row["c_backward"]["mean_N"], row["c_forward"]["mean_N"]) == (20.0, 40.0)
+    row, = findings.table(_limits_ds({"none": (-40, 50), "contact": (-30, 50), "off": (-40, 50), "both": (-60, 40)}))
+    assert not row["a"]["holds"] and row["a"]["timings_narrower"] == 3
+    assert not row["b"]["holds"] and not row["c_holds"]  # (b): no gain; (c): forward side narrower
+    assert "walkers where it holds (of 1 judged)" in findings.markdown([row])
+
+
+def test_mujoco_c_baseline_steps_the_same_model_as_mjx():
+    """The baseline (MuJoCo C + the same equations in numpy) follows the MJX step to round-off over
+    2 s, pushes and phase resets included."""
+    cfg = config.load_config(DEFAULT)
+    w = walker.make_walker(cfg)
+    p = walker.params_from_config(cfg, reset="both", reset_start_s=0.5, xp=np)
+    p = p.replace(push_force=np.asarray(-60.0), push_start=np.int32(1500), push_steps=np.int32(200))
+    s = jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
+    c = baseline.run(baseline.from_state(cfg, p, s), 4000)
+    from mjx_walker.step import step
+
+    ref = jax.jit(lambda s: jax.lax.fori_loop(0, 4000, lambda i, s: step(w, p, s), s))(s)
+    np.testing.assert_allclose(c.d.qpos, np.asarray(ref.qpos), atol=1e-9)
+    np.testing.assert_allclose(c.phi, np.asarray(ref.phi), atol=1e-9)
+    assert c.n_hc == int(ref.n_hc[0]) >= 2 and c.outcome == int(ref.outcome) == Outcome.WALKING
