@@ -39,12 +39,7 @@ def _device_name() -> str:
     return getattr(d, "device_kind", str(d)) if d.platform != "cpu" else f"cpu-{os.cpu_count()}core"
 
 
-def _peak_bytes():
-    try:
-        stats = jax.devices()[0].memory_stats() or {}
-        return stats.get("peak_bytes_in_use")
-    except Exception:  # CPU devices have no memory stats
-        return None
+_peak_bytes = engine.peak_device_bytes
 
 
 def raw_row(cfg, batch: int, seconds: float, unroll: int = 1) -> dict:

@@ -154,9 +154,34 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _cpu_devices() -> None:
+    """Let a CPU-only run use every core: one XLA host device per core (the engine shards the case axis
+    over all local devices), unless ``XLA_FLAGS`` already chooses, or ``MJX_WALKER_CPU_DEVICES`` says how
+    many (1: off). Must run before JAX starts its backends; on a GPU the extra host devices stay unused."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" in flags:
+        return
+    n = os.environ.get("MJX_WALKER_CPU_DEVICES", "") or str(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                                                            else os.cpu_count() or 1)
+    if not n.isdigit() or int(n) < 1:
+        raise ConfigError(f"MJX_WALKER_CPU_DEVICES = {n!r}: must be a positive integer")
+    if int(n) > 1:
+        os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+        import jax
+
+        try:
+            jax.devices()  # the backends read XLA_FLAGS now; processes started later get the user's own
+        finally:
+            if flags:
+                os.environ["XLA_FLAGS"] = flags
+            else:
+                os.environ.pop("XLA_FLAGS", None)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        _cpu_devices()
         _precision(getattr(args, "precision", "auto"))
         if args.command == "sweep":
             return _sweep(args)

@@ -430,6 +430,15 @@ def _load_checkpoint(path: Path, fingerprint: str, template, snapshot: bool) -> 
     return out
 
 
+def peak_device_bytes():
+    """Peak memory in use on the first device so far in this process (bytes; None where the backend
+    keeps no statistics, e.g. CPU)."""
+    try:
+        return (jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
+    except Exception:  # pragma: no cover - a backend without memory statistics
+        return None
+
+
 def batch(trees: list) -> Any:
     """Stack single-case pytrees into one batch (host numpy)."""
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)

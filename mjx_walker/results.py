@@ -141,6 +141,7 @@ def build(sw, st, cases, final, info: dict, fp: str):
         "batch_sizes": json.dumps(sorted(set(info.get("batch_sizes", [])), reverse=True)),
         "resumed_at_chunk": int(info.get("resumed_at_chunk", 0)), "transfer_s": float(info.get("transfer_s", 0.0)),
         "accept_on_orbit": int(spec.engine.accept_on_orbit), "steps_decided": int(info.get("steps_decided", 0)),
+        "peak_device_bytes": float(info["peak_bytes"]) if info.get("peak_bytes") is not None else np.nan,
     })
     for i, d in enumerate(sw.config_dicts):
         ds.attrs[f"config_toml_{i}"] = config_mod.dumps_toml(d)
