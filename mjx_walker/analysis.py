@@ -28,15 +28,17 @@ from .state import Outcome
 from .walker import Walker
 
 
+def event_steps(counts: np.ndarray, lasts: np.ndarray) -> np.ndarray:
+    """Exact steps of the events a record saw, from an event counter and the step of its latest event
+    (one value per sample; -1: none yet), sorted."""
+    prev = np.concatenate([[0], counts[:-1]])
+    return np.unique(lasts[(counts > prev) & (lasts >= 0)])
+
+
 def events(rec: dict, leg: int) -> tuple[np.ndarray, np.ndarray]:
     """(touchdown_steps, liftoff_steps) of one foot (0 right, 1 left), exact steps, sorted."""
-    out = []
-    for n_key, s_key in (("n_touchdown", "last_touchdown"), ("n_liftoff", "last_liftoff")):
-        n = rec[n_key][:, leg]
-        last = rec[s_key][:, leg]
-        prev = np.concatenate([[0], n[:-1]])
-        out.append(np.unique(last[(n > prev) & (last >= 0)]))
-    return out[0], out[1]
+    return (event_steps(rec["n_touchdown"][:, leg], rec["last_touchdown"][:, leg]),
+            event_steps(rec["n_liftoff"][:, leg], rec["last_liftoff"][:, leg]))
 
 
 def heel_contacts(td: np.ndarray, lo: np.ndarray, dt: float, min_swing_s: float):

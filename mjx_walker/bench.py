@@ -31,7 +31,6 @@ import jax
 import numpy as np
 
 from . import __version__, config as config_mod, engine, walker
-from .config import ConfigError
 
 
 def _device_name() -> str:

@@ -45,7 +45,7 @@ import numpy as np
 from . import analysis, body, config as config_mod, engine, outputs, schema, walker
 from .analysis import jsonable
 from .config import RESET_MODES, ConfigError, steps_of
-from .schema import choice, integer, mapping, names, number, numbers, table, tables, text, texts
+from .schema import choice, integer, mapping, number, numbers, table, tables, text, texts
 from .state import Outcome
 
 OBJECTIVE_TERMS = ("speed_m_s", "cycle_s", "duty_factor", "rms_hip", "rms_knee", "rms_ankle",
@@ -291,11 +291,10 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     s = engine.init_batch(w, p)
     total = max(ends)
     total = int(math.ceil(total / every) * every)
-    chunk, _ = engine.chunking(total, int(round(1.0 / dt)), every)
     rec_cases = [i for i, j in enumerate(jobs) if j.metrics]
-    rec_from = max(0, total - steps_of("record_last_s", record_last_s, dt) - chunk)
+    rec_from = max(0, total - steps_of("record_last_s", record_last_s, dt) - int(round(1.0 / dt)))
     rec = engine.Recorder(every, engine.lean_sample, from_step=rec_from, cases=rec_cases) if rec_cases else None
-    res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=rec, progress=progress)
+    res = engine.rollout(w, p, s, total, recorder=rec, progress=progress)
     outcome = np.asarray(res.state.outcome)
     ostep = np.asarray(res.state.outcome_step).astype(np.int64)
     push_at = np.asarray(res.state.push_at).astype(np.int64)

@@ -13,7 +13,7 @@ chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap
 - compact (``compact=True``): gather the cases still running into a smaller batch (sizes halve, so at
   most log2(B) shapes are compiled) so ended cases cost nothing further;
 - checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
-  SIGTERM; ``rollout(..., resume=path)`` continues from it and ends with the same arrays as an
+  SIGTERM; ``rollout(..., checkpoint=path, resume=True)`` continues from it and ends with the same arrays as an
   uninterrupted run (same chunks, same batch shapes, same lanes);
 - report progress (:mod:`mjx_walker.progress`).
 
@@ -28,9 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import signal
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -41,6 +39,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import walker
+from .outputs import atomic_write
 from .state import State, WalkerParams, done
 from .step import step as step_fn
 
@@ -121,17 +120,13 @@ class RolloutResult:
         contact (or None); records: dict of arrays (case, sample, ...) or None; info: timings and counts
         (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``steps_computed`` (case-steps the device
         stepped, padding and frozen cases included), ``steps_decided`` (case-steps the cases needed),
-        ``batch_sizes``, ``devices``, ``blocks``, ``interrupted``).
+        ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``).
     """
 
     state: Any
     snapshot: Any
     records: dict | None
     info: dict
-
-
-class _Interrupted(Exception):
-    pass
 
 
 def _leading(x) -> bool:
@@ -187,7 +182,7 @@ def _has_lapack(lowered) -> bool:
     return "lapack" in text
 
 
-def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int,
+def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int | None = None,
             recorder: Recorder | None = None, snapshot: bool = False, compact: bool = False,
             progress=None, checkpoint: str | Path | None = None, checkpoint_s: float = 30.0,
             resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
@@ -198,7 +193,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     Args:
       w: the compiled walker every case shares; p, s: batched parameters and states (case axis first).
       steps: steps to run at most (rounded up to whole chunks; cases stop at their own ``stop_step``).
-      chunk_steps: steps per jitted call.
+      chunk_steps: steps per jitted call (None: about 1 s of simulated time, dividing ``steps`` into whole
+        chunks of whole record intervals; see :func:`chunking`).
       recorder: what to sample (None: nothing); snapshot: keep the latest right-heel-contact state.
       compact: shrink the batch to the cases still running between chunks (not with a recorder).
       progress: ``callable(info_dict)`` after every chunk (see :class:`mjx_walker.progress.Bar`).
@@ -215,6 +211,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     if recorder is not None and (compact or checkpoint is not None):
         raise ValueError("recorded rollouts are neither compacted nor checkpointed")
     t_wall = time.perf_counter()
+    if chunk_steps is None:
+        chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
     dev = _Devices(devices)
     B = int(np.shape(s.step)[0])
     Bp = _pad_to(B, dev.n)
@@ -241,7 +239,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     jitted = jax.jit(make_chunk(w, chunk_steps, recorder, snapshot, unroll))
     compiled: dict[int, Any] = {}
     info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
-            "devices": [str(d) for d in dev.devices], "blocks": 1, "interrupted": False, "resumed_at_chunk": k0,
+            "devices": [str(d) for d in dev.devices], "blocks": 1, "resumed_at_chunk": k0,
             "transfer_s": 0.0}
     cpu = dev.devices[0].platform == "cpu"
 
@@ -364,8 +362,6 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         # The chunk in flight when the interrupt came is lost; the last finished chunk is in bs.
         scatter_back()
         _save_checkpoint(ckpt, fingerprint, host_s, host_snap, cur_idx, n_valid, k)
-        info["interrupted"] = True
-        info["chunk"] = k
         raise _interrupt_error(ckpt, k, n_chunks)
     scatter_back()
     info["wall_s"] = time.perf_counter() - t_wall
@@ -387,23 +383,18 @@ def _interrupt_error(path: Path, k: int, n: int) -> RolloutInterrupted:
     return RolloutInterrupted(f"interrupted after chunk {k} of {n}; progress saved to {path} (run again with --resume)")
 
 
-def _flat(tree) -> tuple[list, Any]:
-    return jax.tree_util.tree_flatten(tree)
-
-
 def _save_checkpoint(path: Path, fingerprint: str, s, snap, cur_idx, n_valid: int, k: int) -> None:
     """Atomically write the batch (host states, snapshots, the current bucket) to ``path``."""
-    leaves, _ = _flat(s)
+    leaves, _ = jax.tree_util.tree_flatten(s)
     arrays = {f"s{i}": np.asarray(x) for i, x in enumerate(leaves)}
     if snap is not None:
-        arrays.update({f"n{i}": np.asarray(x) for i, x in enumerate(_flat(snap)[0])})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    with open(tmp, "wb") as fh:
-        np.savez(fh, fingerprint=np.asarray(fingerprint), chunk=np.asarray(k), cur_idx=np.asarray(cur_idx),
-                 n_valid=np.asarray(n_valid), **arrays)
-    os.replace(tmp, path)
+        arrays.update({f"n{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_flatten(snap)[0])})
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, fingerprint=np.asarray(fingerprint), chunk=np.asarray(k), cur_idx=np.asarray(cur_idx),
+                     n_valid=np.asarray(n_valid), **arrays)
+    atomic_write(path, write)
 
 
 def _load_checkpoint(path: Path, fingerprint: str, template, snapshot: bool) -> dict:
@@ -412,7 +403,7 @@ def _load_checkpoint(path: Path, fingerprint: str, template, snapshot: bool) -> 
     try:
         z = np.load(path, allow_pickle=False)
         fp = str(z["fingerprint"])
-        leaves, treedef = _flat(template)
+        leaves, treedef = jax.tree_util.tree_flatten(template)
         state = jax.tree_util.tree_unflatten(treedef, [np.array(z[f"s{i}"]) for i in range(len(leaves))])
         snap = (jax.tree_util.tree_unflatten(treedef, [np.array(z[f"n{i}"]) for i in range(len(leaves))])
                 if snapshot else None)

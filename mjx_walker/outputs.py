@@ -24,6 +24,21 @@ def prepare_dir(path: str | Path, option: str = "--out") -> Path:
     return p
 
 
+def atomic_write(path: str | Path, write) -> None:
+    """``write(tmp_path)`` into a temporary file beside ``path``, then rename it over ``path``: a reader
+    (or an interrupted run) never sees a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def check_file_target(path: str | Path, option: str = "--out") -> Path:
     """A file to be written: its folder must be writable and the path must not be a directory."""
     p = Path(path)

@@ -73,9 +73,8 @@ def run(config: str | None, out_dir, reset: str = "both", magnitude: float | Non
                                   push_steps=np.int32(steps_of("--duration", duration, dt)),
                                   stop_step=np.int32(start + total)))
     p = engine.batch(plist)
-    chunk, _ = engine.chunking(total, int(round(1.0 / dt)), every)
     bar = progress.Bar("response", enabled=progress_bar)
-    res = engine.rollout(w, p, snap, total, chunk_steps=chunk, recorder=engine.Recorder(every, engine.full_sample),
+    res = engine.rollout(w, p, snap, total, recorder=engine.Recorder(every, engine.full_sample),
                          progress=bar, stop_when_done=False)
     bar.close()
     rec = res.records

@@ -32,15 +32,14 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import platform
-import tempfile
 from pathlib import Path
 
 import jax
 import numpy as np
 
 from . import __version__, config as config_mod
+from .outputs import atomic_write
 from .config import ConfigError
 from .state import NO_STEP, Outcome, TALLY_CONTACTS
 
@@ -148,21 +147,9 @@ def build(sw, st, cases, final, info: dict, fp: str):
     return ds
 
 
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def save(ds, path: str | Path) -> None:
     """Write a Dataset as netCDF (scipy backend, no extra dependency), atomically."""
-    _atomic(Path(path), lambda tmp: ds.to_netcdf(tmp, engine="scipy"))
+    atomic_write(Path(path), lambda tmp: ds.to_netcdf(tmp, engine="scipy"))
 
 
 def open_results(path: str | Path):
@@ -195,7 +182,7 @@ def save_steady(path: Path, st, sw, fp: str) -> None:
         with open(tmp, "wb") as fh:
             np.savez(fh, fingerprint=np.asarray(fp), wall_s=np.asarray(st.wall_s), modes=np.asarray(list(sw.spec.modes)),
                      **arrays)
-    _atomic(path, write)
+    atomic_write(path, write)
 
 
 def load_steady(path: Path, fp: str):
@@ -274,7 +261,7 @@ def write_boundaries(ds, path: str | Path) -> list[dict]:
             wr.writeheader()
             for r in rows:
                 wr.writerow({k: (f"{v:g}" if isinstance(v, float) else v) for k, v in r.items()})
-    _atomic(Path(path), write)
+    atomic_write(Path(path), write)
     return rows
 
 

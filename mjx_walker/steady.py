@@ -16,7 +16,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from . import engine, walker
+from . import analysis, engine, walker
 from .config import ConfigError, WalkerConfig, steps_of
 from .schema import flag, integer, number
 from .state import Outcome
@@ -83,8 +83,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
         plist = [q.replace(delay_start=np.int32(settle)) for q in plist]
     p = engine.batch(plist)
     s = engine.init_batch(w, p)
-    chunk, _ = engine.chunking(total, int(round(1.0 / dt)), every)
-    res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=engine.Recorder(every, _hc_sample),
+    res = engine.rollout(w, p, s, total, recorder=engine.Recorder(every, _hc_sample),
                          snapshot=True, progress=progress)
     rec = res.records
     n = len(plist)
@@ -92,9 +91,8 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     cycle = np.full(n, np.nan)
     change = np.full(n, np.nan)
     for i in range(n):
-        cnt, last = rec["n_hc"][i], rec["last_hc"][i]
-        prev = np.concatenate([[0], cnt[:-1]])
-        hc = np.unique(last[(cnt > prev) & (last >= settle)])  # heel contacts after the switch
+        hc = analysis.event_steps(rec["n_hc"][i], rec["last_hc"][i])
+        hc = hc[hc >= settle]  # heel contacts after the switch
         T = np.diff(hc) * dt
         strides[i, :min(T.size, MAX_STRIDES)] = T[:MAX_STRIDES]
         if T.size >= spec.strides:

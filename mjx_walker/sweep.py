@@ -35,7 +35,6 @@ import numpy as np
 from . import __version__, body, config as config_mod, engine, outputs, progress, schema, steady as steady_mod, walker
 from .config import RESET_MODES, ConfigError, WalkerConfig, steps_of
 from .schema import choice, flag, grid, integer, mapping, names, number, table, tables, text, texts
-from .state import NO_STEP, Outcome
 
 MAX_CASES = 20_000_000
 PUSH_AXES = ("push.duration_s",)
@@ -365,7 +364,6 @@ def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
     orbit_strides = np.int32(acc.strides if spec.engine.accept_on_orbit else 0)
     orbit_scale = np.asarray([acc.position, acc.velocity, acc.phase], base[0].push_force.dtype)
     snap_q, snap_v, snap_phi = (np.asarray(x) for x in (st.state.qpos, st.state.qvel, st.state.phi))
-    rows, pk = [], []
     n_var = len(sw.variants)
     T = st.cycle_s.reshape(n_var, n_modes).copy()
     # A (variant, mode) without a measured cycle (it fell, or too few strides) times its pushes by the

@@ -80,10 +80,8 @@ def walk(cfg: WalkerConfig, reset: str = "none", seconds: float = 10.0, fixed_tr
     every = steps_of("sim.record_interval_s", cfg.sim.record_interval_s, dt)
     p = walker.params_from_config(cfg, reset=reset, reset_start_s=settle, stop_s=total_steps * dt, xp=np)
     s = engine.init_batch(w, engine.batch([p]))
-    chunk_steps, _ = engine.chunking(total_steps, int(round(1.0 / dt)), every)
     bar = progress.Bar(f"walk reset={reset}", enabled=progress_bar)
-    res = engine.rollout(w, engine.batch([p]), s, total_steps, chunk_steps=chunk_steps,
-                         recorder=engine.Recorder(every, engine.full_sample), snapshot=True, progress=bar)
+    res = engine.rollout(w, engine.batch([p]), s, total_steps, recorder=engine.Recorder(every, engine.full_sample), snapshot=True, progress=bar)
     bar.close()
     rec = {k: v[0] for k, v in res.records.items()}
     fin = jax.tree_util.tree_map(lambda x: x[0], res.state)

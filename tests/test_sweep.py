@@ -6,14 +6,13 @@ and reused; a second, multi-walker sweep checks parameter axes and configs insid
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
-from mjx_walker import config, engine, results, schema, steady, sweep, walker
+from mjx_walker import config, engine, results, schema, sweep, walker
 from mjx_walker.config import ConfigError
 from mjx_walker.state import Outcome
 
