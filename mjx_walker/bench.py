@@ -58,14 +58,15 @@ def raw_row(cfg, batch: int, seconds: float, unroll: int = 1) -> dict:
     return {"engine": "mjx", "device": _device_name(), "dtype": str(np.dtype(walker.native_dtype())),
             "batch": batch, "steps_per_s": n / info["run_s"], "sim_s_per_wall_s": n * dt / info["run_s"],
             "compile_s": info["compile_s"], "run_s": info["run_s"], "steps": n, "dt_s": dt,
+            "case_s_decided_per_wall_s": n * dt / info["run_s"],  # raw: every case is stepped to the end
             "peak_bytes": _peak_bytes(), "devices": len(info["devices"]), "jacobian": cfg.sim.jacobian,
-            "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+            "contact_damping": cfg.sim.contact_damping, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
-def sweep_row(name: str, out_dir: Path, log=None) -> tuple[dict, object]:
+def sweep_row(name: str, out_dir: Path, log=None, overrides=()) -> tuple[dict, object]:
     from . import sweep
 
-    sw = sweep.load(name)
+    sw = sweep.load(name, overrides)
     t0 = time.perf_counter()
     ds = sweep.run(sw, out_dir, progress_bar=False, log=log)
     wall = time.perf_counter() - t0
@@ -76,7 +77,9 @@ def sweep_row(name: str, out_dir: Path, log=None) -> tuple[dict, object]:
            "steps_per_s": float(a["steps_per_s"]), "fig5_wall_s": wall - compile_s, "wall_s": wall,
            "compile_s": compile_s, "run_s": float(a["run_s"]), "steady_wall_s": float(a["steady_wall_s"]),
            "case_s_decided_per_wall_s": float(a["case_s_decided_per_wall_s"]), "steps_computed": int(a["steps_computed"]),
-           "batch_sizes": json.loads(a["batch_sizes"]), "peak_bytes": _peak_bytes()}
+           "batch_sizes": json.loads(a["batch_sizes"]), "peak_bytes": _peak_bytes(),
+           "peak_device_bytes": a.get("peak_device_bytes"), "sweep_set": list(overrides),
+           "dt_s": float(a["dt_s"]) if "dt_s" in a else None}
     return row, (sw, out_dir)
 
 
@@ -156,7 +159,7 @@ def _fmt(v) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    cols = ["engine", "device", "dtype", "batch", "steps_per_s", "case_s_decided_per_wall_s", "fig5_wall_s",
+    cols = ["engine", "device", "dtype", "dt_s", "batch", "steps_per_s", "case_s_decided_per_wall_s", "fig5_wall_s",
             "compile_s", "peak_bytes", "outcome_agreement"]
     lines = [" | ".join(cols), " | ".join("---" for _ in cols)]
     for r in rows:
@@ -188,7 +191,7 @@ def main(args) -> list[dict]:
     sw = run_dir = None
     if args.sweep:
         run_dir = Path(args.sweep_out) if getattr(args, "sweep_out", None) else Path(tempfile.mkdtemp(prefix="bench-sweep-"))
-        row, (sw, run_dir) = sweep_row(args.sweep, run_dir, log)
+        row, (sw, run_dir) = sweep_row(args.sweep, run_dir, log, tuple(getattr(args, "sweep_set", None) or ()))
         rows.append(row)
         log(table(rows[-1:]))
         save()

@@ -10,8 +10,10 @@ kappa M^2 F / L-bar unchanged while changing the torque capacity F M.
 
 Objective (minimised), per candidate:
   J = w_survive * sum_modes (1 - t_survived / (settle + horizon)) (falls, stalls, instability)
-    + sum_terms min(cap, ((value - target) / tolerance)^2)       (the 'none' case's steady gait)
+    + sum_terms min(cap, ((value - target) / tolerance)^2)       (the 'none' case's steady gait, or with
+                                                                  gait_modes = "all" the mean over modes)
     + w_push * sum_pushes (1 - t_survived_after_push / push_horizon) ([[push]] constraints)
+    + w_bars * sum_bars min(1, distance outside the bar / bar width)  (the acceptance bars, mean over modes)
 Terms: speed, cycle time, duty factor, joint-angle RMS (hip, knee, ankle), vertical GRF peaks,
 the largest horizontal GRF of the mean cycle, the vertical GRF's RMS against Winter's curve,
 touchdowns per stride of each foot. A case that stalls (hip advances less than
@@ -45,7 +47,7 @@ import numpy as np
 from . import analysis, body, config as config_mod, engine, outputs, schema, walker
 from .analysis import jsonable
 from .config import RESET_MODES, ConfigError, steps_of
-from .schema import choice, integer, mapping, number, numbers, table, tables, text, texts
+from .schema import choice, flag, integer, mapping, number, numbers, table, tables, text, texts
 from .state import Outcome
 
 OBJECTIVE_TERMS = ("speed_m_s", "cycle_s", "duty_factor", "rms_hip", "rms_knee", "rms_ankle",
@@ -115,6 +117,8 @@ class ObjectiveSpec:
     w_survive: float = number(0, 1e6, "", "weight of the survival term", default=100.0)
     cap: float = number(0, 1e6, "", "cap of each gait term", lo_open=True, default=25.0)
     w_push: float = number(0, 1e6, "", "weight of the [[push]] constraints", default=100.0)
+    w_bars: float = number(0, 1e6, "", "weight of the gait bars missed (each bar, each mode with metrics: its "
+                           "distance outside the bar over the bar's width, at most 1)", default=0.0)
     targets: dict = mapping("term = target value", default={})
     tolerances: dict = mapping("term = tolerance (> 0)", default={})
 
@@ -161,6 +165,11 @@ class CalibSpec:
     push: tuple[PushSpec, ...] = tables("pushes to survive", max_len=64, default=())
     push_lead_s: float = number(0, 600, "s", "walked with the mode on before a [[push]]", default=5.0)
     push_horizon_s: float = number(0, 3600, "s", "a [[push]] counts survival this long", lo_open=True, default=10.0)
+    gait_modes: str = choice(("none", "all"), "whose gait the objective's terms measure: the 'none' case's, or "
+                             "the mean over every counted mode (metrics recorded in every mode)", default="none")
+    stop_on_accept: bool = flag("end a search at the first generation with an accepted candidate (every mode walks "
+                                "the last horizon, every gait bar met in every mode, every [[push]] survived)",
+                                default=False)
 
     def validate(self, path: str) -> None:
         if not self.param:
@@ -216,6 +225,7 @@ def load_spec(path: str | Path) -> Calibration:
                 for b, f in (("lo", prm.lo), ("hi", prm.hi)):
                     schema.check_value(f"param[{i}].{b}: {k} = {v} x {f}", float(v) * f, meta)
     c = Calibration(spec=spec, path=path, base_config=base_path, base=base)
+    x0_of(c, base)  # the base walker must lie inside every bound
     for k, v in spec.overrides.items():  # the search's own values must make a valid config
         d = copy.deepcopy(base)
         config_mod.set_dotted(d, k, v)
@@ -239,11 +249,18 @@ def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
 
 
 def x0_of(calib: Calibration, base: dict) -> np.ndarray:
-    """Start of the search: the base config's values (scales at 1), kept off the bounds."""
+    """Start of the search: exactly the base config's values (scales at 1).
+
+    A base value outside its parameter's bounds is an error: moving the start onto the bound would
+    start the search from a walker other than the base (which may not walk at all)."""
     x = []
-    for prm in calib.params:
+    for i, prm in enumerate(calib.params):
         v = float(config_mod.get_dotted(base, prm.all_keys[0])) if prm.kind == "set" else 1.0
-        x.append(min(0.95, max(0.05, prm.unit(min(max(v, prm.lo), prm.hi)))))
+        if not prm.lo <= v <= prm.hi:
+            what = f"{prm.all_keys[0]} = {v:g} in the base config" if prm.kind == "set" else "the base (factor 1)"
+            raise ConfigError(f"param[{i}] ({prm.label}): {what} lies outside [lo, hi] = [{prm.lo:g}, {prm.hi:g}]; "
+                              "widen the bounds so that the search starts from the base walker")
+        x.append(prm.unit(v))
     return np.asarray(x)
 
 
@@ -341,15 +358,32 @@ def objective(calib, res: dict, modes_counted: tuple[str, ...]) -> float:
     obj = spec.objective
     surv = sum(1.0 - res["t_survived"][m] / res["total_s"] for m in modes_counted)
     J = obj.w_survive * surv
-    terms = gait_terms(res.get("metrics"))
-    for t in obj.targets:
-        v = terms[t]
-        if not np.isfinite(v):
-            J += obj.cap
-        else:
-            J += min(obj.cap, ((v - obj.targets[t]) / obj.tolerances[t]) ** 2)
+    by_mode = res.get("metrics_by_mode") or {}
+    if spec.gait_modes == "all" and all(m in by_mode for m in modes_counted):
+        gait = [by_mode[m] for m in modes_counted]  # the mean over the counted modes
+    else:
+        gait = [res.get("metrics")]
+    for met in gait:
+        terms = gait_terms(met)
+        for t in obj.targets:
+            v = terms[t]
+            pen = obj.cap if not np.isfinite(v) else min(obj.cap, ((v - obj.targets[t]) / obj.tolerances[t]) ** 2)
+            J += pen / len(gait)
     J += obj.w_push * sum(1.0 - f for f in res.get("push_frac", ()))
+    if obj.w_bars:
+        J += obj.w_bars * sum(bar_excess(m) for m in gait) / len(gait)
     return float(J)
+
+
+def bar_excess(m: dict | None) -> float:
+    """How far one mode's gait lies outside the :data:`GAIT_BARS`: per bar, the distance outside it over
+    its width, at most 1 (1 where not measurable), summed over the bars."""
+    terms = gait_terms(m)
+    out = 0.0
+    for k, (lo, hi) in GAIT_BARS.items():
+        v = terms[k]
+        out += 1.0 if not np.isfinite(v) else min(1.0, max(0.0, lo - v, v - hi) / (hi - lo))
+    return out
 
 
 def _plot_history(hist: list[dict], path: Path) -> None:
@@ -436,8 +470,11 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
         states.append(st)
     w = walker.make_walker(config_mod.config_from_dict(candidate_dict(calib, calib.base, x0_of(calib, calib.base))))
     t_start = time.perf_counter() - max(st["wall_s"] for st in states)
-    while any(st["generation"] < spec.max_generations for st in states):
-        live = [i for i, st in enumerate(states) if st["generation"] < spec.max_generations]
+    def searching(st):
+        return st["generation"] < spec.max_generations and not (spec.stop_on_accept and st.get("accepted"))
+
+    while any(searching(st) for st in states):
+        live = [i for i, st in enumerate(states) if searching(st)]
         jobs, owners, asked = [], [], {}
         for i in live:
             st = states[i]
@@ -450,7 +487,8 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
             settle = spec.settle_s if modes != ("none",) else 0.0
             for c_i, c in enumerate(cfgs):
                 for m in modes:
-                    jobs.append(Job(c, m, settle, horizon, metrics=(m == "none")))
+                    jobs.append(Job(c, m, settle, horizon,
+                                    metrics=(m == "none" or spec.stop_on_accept or spec.gait_modes == "all")))
                     owners.append((i, c_i, m, None))
                 if modes != ("none",):
                     for q_i, q in enumerate(spec.push):
@@ -463,13 +501,16 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
         results, info = evaluate_jobs(w, jobs, spec.record_last_s, spec.record_interval_s, progress=progress)
         per: dict = {}
         for (i, c_i, m, q_i), r in zip(owners, results):
-            e = per.setdefault((i, c_i), {"t_survived": {}, "outcome": {}, "metrics": None, "push_frac": []})
+            e = per.setdefault((i, c_i), {"t_survived": {}, "outcome": {}, "metrics": None, "push_frac": [],
+                                          "metrics_by_mode": {}})
             if q_i is None:
                 e["t_survived"][m] = r["t_survived"]
                 e["outcome"][m] = r["outcome"]
                 e["total_s"] = r["total_s"]
                 if "metrics" in r:
-                    e["metrics"] = r["metrics"]
+                    e["metrics_by_mode"][m] = r["metrics"]
+                    if m == "none":
+                        e["metrics"] = r["metrics"]
             else:
                 e["push_frac"].append(min(1.0, r["t_after_push"] / spec.push_horizon_s))
         wall = time.perf_counter() - t_start
@@ -492,9 +533,19 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
                    "median_survival_none_s": float(np.median([r["t_survived"]["none"] for r in res])),
                    "wall_s": wall, "sim_s_per_wall_s": info["sim_s_per_wall_s"], "cases": info["cases"]}
             st["history"].append(row)
+            if spec.stop_on_accept:
+                ok = [c_i for c_i in range(len(X))
+                      if accepted_candidate(spec, res[c_i], horizon == spec.horizons_s[-1], modes)]
+                row["n_accepted"] = len(ok)
+                if ok:
+                    ia = min(ok, key=lambda c_i: J[c_i])
+                    st["accepted"] = {"J": J[ia], "generation": gen, "horizon_s": horizon, "modes": list(modes),
+                                      "u": np.asarray(X[ia]).tolist(), "config": dicts[ia], "result": res[ia],
+                                      "n_accepted_in_generation": len(ok)}
             log(f"seed {st['seed']} gen {gen:4d} horizon {horizon:5.1f}s modes {len(modes)}  best J {J[ib]:9.3f}  "
                 f"median J {row['median_J']:9.3f}  best min-survival {best_surv:5.1f}s  "
-                f"{info['sim_s_per_wall_s']:.0f} sim-s/wall-s  wall {wall:.0f}s")
+                + (f"accepted {row['n_accepted']}/{len(X)}  " if spec.stop_on_accept else "")
+                + f"{info['sim_s_per_wall_s']:.0f} sim-s/wall-s  wall {wall:.0f}s")
             if best_surv >= res[ib]["total_s"] and st["stage"] < len(spec.horizons_s) - 1:
                 st["stage"] += 1
                 log(f"  seed {st['seed']} curriculum: horizon -> {spec.horizons_s[st['stage']]} s")
@@ -502,7 +553,21 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
             st["wall_s"] = wall
             _write_outputs(dirs[i], st, calib)
             (dirs[i] / "state.pkl").write_bytes(pickle.dumps(st))
-    return [st["best"] for st in states]
+    return [st.get("accepted") or st["best"] for st in states] if spec.stop_on_accept else [st["best"] for st in states]
+
+
+def accepted_candidate(spec: CalibSpec, res: dict, last_horizon: bool, modes: tuple[str, ...]) -> bool:
+    """Whether one evaluated candidate is accepted: the last horizon, all four modes counted and walked to
+    the end (no fall, stall or instability), every :data:`GAIT_BARS` bar met in every mode, every
+    ``[[push]]`` case survived its whole ``push_horizon_s``."""
+    if not last_horizon or set(modes) != set(RESET_MODES):
+        return False
+    if any(res["outcome"].get(m) != "walking" for m in RESET_MODES):
+        return False
+    by_mode = res.get("metrics_by_mode", {})
+    if any(not all(ok for _, ok in gait_bars(by_mode.get(m)).values()) for m in RESET_MODES):
+        return False
+    return all(f >= 1.0 for f in res.get("push_frac", ()))
 
 
 def walk_config(calib: Calibration, cand: dict) -> dict:
@@ -528,6 +593,15 @@ def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
     (out / "best.toml").write_text(header + config_mod.dumps_toml(walk_config(calib, best["config"])))
     (out / "best.json").write_text(json.dumps(jsonable({k: v for k, v in best.items() if k != "config"}),
                                               indent=2) + "\n")
+    acc = st.get("accepted")
+    if acc is not None:
+        head = (f"# Accepted by `mjx-walker calibrate` (seed {st['seed']}, stop_on_accept): generation "
+                f"{acc['generation']}, {acc['n_accepted_in_generation']} of the generation's candidates accepted, "
+                f"this one the lowest J = {acc['J']:.4f}; every mode walked {acc['horizon_s']} s after "
+                f"{calib.spec.settle_s} s of settling, every gait bar met in every mode.\n")
+        (out / "accepted.toml").write_text(head + config_mod.dumps_toml(walk_config(calib, acc["config"])))
+        (out / "accepted.json").write_text(json.dumps(jsonable({k: v for k, v in acc.items() if k != "config"}),
+                                                      indent=2) + "\n")
     if len(hist) % 5 == 0 or st["generation"] >= calib.spec.max_generations or not (out / "convergence.png").exists():
         try:  # every 5 generations (history.csv holds every number)
             _plot_history(hist, out / "convergence.png")
@@ -551,12 +625,13 @@ def gait_bars(m: dict | None) -> dict:
 
 
 def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_path: str | Path | None = None,
-                log=None, progress=None) -> list[dict]:
+                log=None, progress=None, overrides: dict | None = None) -> list[dict]:
     """All four reset modes of each config in one batched rollout (the ``walk`` protocol: settle without
-    reset for ``settle_s``, switch the mode on, count ``seconds``); per-mode survival and gait metrics."""
+    reset for ``settle_s``, switch the mode on, count ``seconds``); per-mode survival and gait metrics.
+    ``overrides``: walker config values applied to every config (e.g. ``{"ground.mu": 0.8}``)."""
     if out_path is not None:
         outputs.check_file_target(out_path)
-    cfgs = [config_mod.load_config(p) for p in config_paths]
+    cfgs = [config_mod.load_config(p, overrides) for p in config_paths]
     w = walker.make_walker(cfgs[0])
     jobs = [Job(c, m, settle_s, seconds, metrics=True) for c in cfgs for m in RESET_MODES]
     for c in cfgs:
@@ -568,7 +643,7 @@ def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_pa
         rr = res[ci * 4:(ci + 1) * 4]
         bars = {m: gait_bars(r.get("metrics")) for m, r in zip(RESET_MODES, rr)}
         walked = all(r["outcome"] == "walking" for r in rr)
-        out.append({"config": str(pth), "seconds_counted": seconds, "settle_s": settle_s,
+        out.append({"config": str(pth), "overrides": dict(overrides or {}), "seconds_counted": seconds, "settle_s": settle_s,
                     "accepted": bool(walked and all(ok for b in bars.values() for _, ok in b.values())),
                     "walked_all_modes": walked, "bars": bars,
                     "device": str(jax.devices()[0]), "dtype": str(np.dtype(walker.native_dtype())),

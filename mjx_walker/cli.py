@@ -121,6 +121,8 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--seconds", type=seconds, default=60.0, help="counted after settling")
     k.add_argument("--settle", type=settle, default=10.0, help="seconds without reset before the switch [0, 600]")
     k.add_argument("--out", default=None, help="write the results as JSON here")
+    k.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="walker config override for every config (e.g. ground.mu=0.8)")
     _add_precision(k)
 
     b = sub.add_parser("ablate", help="revert each calibrated value to the base config's and measure time to fall")
@@ -148,6 +150,8 @@ def _parser() -> argparse.ArgumentParser:
                     default=256, help="batch of the MJX-on-CPU rows")
     be.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="walker config override for the raw rows (e.g. sim.jacobian=dense)")
+    be.add_argument("--sweep-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="--set for the --sweep row (e.g. sim.contact_damping=implicit)")
     be.add_argument("--out", default=None, help="results JSON (default benchmarks/results/<date>-<device>.json)")
     be.add_argument("--quiet", action="store_true")
     _add_precision(be)
@@ -178,10 +182,34 @@ def _cpu_devices() -> None:
                 os.environ.pop("XLA_FLAGS", None)
 
 
+def _compile_cache() -> None:
+    """A persistent XLA compilation cache, so that a second run of the same sweep (or a resumed one) does
+    not compile again: ``$MJX_WALKER_CACHE_DIR`` (``0``: off), else ``$XDG_CACHE_HOME/mjx-walker/xla`` or
+    ``~/.cache/mjx-walker/xla``. JAX's own ``JAX_COMPILATION_CACHE_DIR`` takes precedence. Only programs that
+    took more than a second to compile are kept."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    d = os.environ.get("MJX_WALKER_CACHE_DIR", "")
+    if d == "0":
+        return
+    if not d:
+        root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        d = os.path.join(root, "mjx-walker", "xla")
+    try:
+        os.makedirs(d, exist_ok=True)
+    except OSError:
+        return  # an unwritable home: run without a cache rather than fail
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", d)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         _cpu_devices()
+        _compile_cache()
         _precision(getattr(args, "precision", "auto"))
         if args.command == "sweep":
             return _sweep(args)
@@ -232,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "modes":
             from .calibrate import check_modes
 
-            res = check_modes(args.configs, args.seconds, args.settle, args.out)
+            res = check_modes(args.configs, args.seconds, args.settle, args.out, overrides=_overrides(args.set))
             for r in res:
                 print(r["config"], "ACCEPTED" if r["accepted"] else "not accepted",
                       {m: round(v, 3) for m, v in r["survived_s"].items()},

@@ -191,6 +191,11 @@ class SimConfig:
     jacobian: str = choice(("sparse", "dense"), "mass-matrix factorisation: 'sparse' is pure JAX; 'dense' "
                            "calls LAPACK on CPU, which deadlocks jaxlib 0.10 on large batches (README)",
                            default="sparse")
+    contact_damping: str = choice(("explicit", "implicit"), "the ground dampers (cx, cz) in the Euler step: "
+                                  "'explicit' (forces at the step's start velocity; stable only for dt below about "
+                                  "0.8 ms) or 'implicit' (backward Euler in velocity, as MuJoCo treats joint "
+                                  "viscosity: M + dt (D + C) is factored, C the dampers' J^T c J)",
+                                  default="explicit")
 
 
 @dataclasses.dataclass(frozen=True)

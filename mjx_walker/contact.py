@@ -69,3 +69,25 @@ def heel_contact(touchdown, last_liftoff, step, min_swing):
     ``last_liftoff`` is the step of the latest lift-off before this one (-1: none); (2,) bool out.
     """
     return touchdown & ((last_liftoff < 0) | (step - last_liftoff >= min_swing))
+
+
+def damping_matrix(jac, fx, fz, touching, cx, cz, mu=0.0):
+    """(nv, nv) C = sum over damped point directions of c J_i^T J_i: the derivative -dF/dqvel of the
+    ground forces' damper terms, for an implicit Euler step.
+
+    A vertical damper counts where the point is below ground and its force is not clipped at zero
+    (F_z > 0); a horizontal one where the point is below ground and not sliding (a capped force does
+    not depend on the velocity).
+
+    Args:
+      jac: (2, 4, nv, 3) translational Jacobians of the sole points.
+      fx, fz: (2, 4) the point forces (N) of :func:`point_forces`; touching: (2, 4) bool.
+      cx, cz: damping per point (N s/m); mu: the Coulomb limit (0: none).
+    """
+    xp = namespace(jac, fx, fz, cx)
+    wz = xp.where(touching & (fz > 0.0), cz, 0.0)
+    sliding = (mu > 0) & (xp.abs(fx) >= mu * fz)
+    wx = xp.where(touching & ~sliding, cx, 0.0)
+    jx, jz = jac[..., 0], jac[..., 2]
+    return (xp.einsum("fpv,fpw,fp->vw", jx, jx, wx * xp.ones_like(fx))
+            + xp.einsum("fpv,fpw,fp->vw", jz, jz, wz * xp.ones_like(fz)))

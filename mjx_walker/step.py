@@ -8,7 +8,8 @@
 4. pattern formation and muscles: eq. (5) on (possibly delayed) muscle lengths, optional motor delay
    and activation dynamics, tensions (eqs. 1-2) and joint torques (eq. 3);
 5. the push (``push``): a generalized force J^T F of the horizontal force at the HAT COM;
-6. ``_integrate``: bias and passive forces, then MuJoCo's semi-implicit Euler (joint viscosity implicit);
+6. ``_integrate``: bias and passive forces, then MuJoCo's semi-implicit Euler (joint viscosity implicit;
+   with ``sim.contact_damping = "implicit"`` the ground dampers too, ``contact.damping_matrix``);
 7. outcome rules (``outcome``) and the per-case tally; a case that had ended is frozen.
 
 Only qpos/qvel and the controller's own state are carried (``state.State``); MuJoCo's derived
@@ -22,7 +23,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import contact, delays, muscles, oscillators, outcome, push, walker
+from . import contact, delays, linalg, muscles, oscillators, outcome, push, walker
 from ._mjx import mjx
 from .state import Outcome, State, WalkerParams, done
 
@@ -48,7 +49,8 @@ def _ground(w: walker.Walker, p: WalkerParams, s: State, d):
     in_contact, touchdown, liftoff = contact.foot_contact(foot_fz, s.in_contact, p.contact_on, p.contact_off)
     hc = contact.heel_contact(touchdown, s.last_liftoff, s.step, p.min_swing)
     grf = jnp.stack([fx.sum(-1), foot_fz], axis=-1)
-    return qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc
+    damp = contact.damping_matrix(jac, fx, fz, touching, p.cx, p.cz, p.mu) if w.implicit_contact else None
+    return qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, damp
 
 
 def _muscles(w: walker.Walker, p: WalkerParams, s: State, history, frozen):
@@ -67,14 +69,21 @@ def _muscles(w: walker.Walker, p: WalkerParams, s: State, history, frozen):
     return a, muscles.joint_torque(F, p.arms), history.replace(prop=prop, motor=motor)
 
 
-def _integrate(w: walker.Walker, d, qfrc):
+def _integrate(w: walker.Walker, d, qfrc, damp=None):
+    """Semi-implicit Euler. ``damp`` (nv, nv): the ground dampers' J^T c J, made implicit beside the joint
+    viscosity D: (M + dt (D + C)) qacc = f, so the damper forces act at the end-of-step velocity."""
     m = w.mjx_model
     d = d.replace(qfrc_applied=qfrc)
     d = mjx.com_vel(m, d)
     d = mjx.passive(m, d)
     d = mjx.rne(m, d)
     d = d.replace(qfrc_smooth=d.qfrc_passive - d.qfrc_bias + qfrc)
-    return mjx.euler(m, d)
+    if damp is None:
+        return mjx.euler(m, d)
+    dt = w.dt
+    a = walker.full_mass(w, d) + dt * (jnp.diag(jnp.asarray(w.mj_model.dof_damping, d.qvel.dtype)) + damp)
+    qacc = linalg.cho_solve_small(a, d.qfrc_smooth)
+    return walker.advance(w, d, qacc)
 
 
 def _tally(w: walker.Walker, p: WalkerParams, s: State, d, hc_right):
@@ -110,7 +119,7 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
     idx = w.index
     stop = done(p, s)
     d = _position(w, s)
-    qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc = _ground(w, p, s, d)
+    qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, damp = _ground(w, p, s, d)
 
     # Rhythm generator (eqs. 4, 6, 7): the reset mode is data; the events may reach it late.
     events, ev = delays.delayed(s.history.events, s.step, jnp.stack([touchdown, liftoff]),
@@ -123,7 +132,7 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
     # Pattern formation and muscles (eqs. 1-3, 5), driven by the phases at the start of the step.
     act, tau, history = _muscles(w, p, s, s.history.replace(events=events), stop)
     qfrc = qfrc.at[jnp.array(idx.leg_dof)].add(tau.reshape(6)) + push.generalized_force(w, p, s, d)
-    d = _integrate(w, d, qfrc)
+    d = _integrate(w, d, qfrc, damp)
 
     n = s.step + 1
     code, stall_x = outcome.check(w, p, n, d.qpos, d.qvel, s.stall_x)

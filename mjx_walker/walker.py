@@ -22,7 +22,7 @@ import numpy as np
 from . import body, controller, muscles, oscillators, reference
 from ._mjx import mjx
 from ._xp import namespace
-from .config import MUSCLES, WalkerConfig, steps_of
+from .config import MUSCLES, ConfigError, WalkerConfig, steps_of
 from .state import NO_STEP, TALLY_CONTACTS, TALLY_RECENT, History, Outcome, State, Tally, WalkerParams, reset_mode_code
 
 NEVER = 2 ** 31 - 1
@@ -50,6 +50,8 @@ class Walker:
     """Compiled delay history in steps (``delays.buffer_ms``; 0: no delay buffers)."""
     key: tuple
     """The config sections this model was built from (``body.model_key``)."""
+    implicit_contact: bool = False
+    """Ground dampers implicit in the Euler step (``sim.contact_damping = "implicit"``)."""
 
     def __hash__(self) -> int:
         return id(self)
@@ -73,9 +75,12 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
     mask = np.stack([_ancestor_mask(mj, b) for b in idx.foot_body])
     hat_mask = _ancestor_mask(mj, idx.hat_body)
     hist = steps_of("delays.buffer_ms", cfg.delays.buffer_ms / 1000.0, cfg.sim.dt_s)
+    if not np.all(np.isin(mj.jnt_type, (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE))):
+        raise ConfigError("the model has a free or ball joint: walker.advance assumes hinges and slides")
     return Walker(mj_model=mj, mjx_model=m, index=idx, dt=float(mj.opt.timestep), fixed_trunk=fixed_trunk,
                   foot_dof_mask=mask, hat_dof_mask=hat_mask, template=mjx.make_data(m),
-                  hat_length=cfg.body.hat_length_m, history=hist, key=body.model_key(cfg))
+                  hat_length=cfg.body.hat_length_m, history=hist, key=body.model_key(cfg),
+                  implicit_contact=cfg.sim.contact_damping == "implicit")
 
 
 def native_dtype():
@@ -149,6 +154,18 @@ def with_reset(p: WalkerParams, reset: str | int, start_step: int) -> WalkerPara
 def data_of(w: Walker, qpos, qvel):
     """An ``mjx.Data`` holding ``qpos``/``qvel``, every derived field still to be computed."""
     return w.template.replace(qpos=qpos, qvel=qvel)
+
+
+def full_mass(w: Walker, d) -> jax.Array:
+    """(nv, nv) dense joint-space inertia M (needs ``mjx.crb``; either storage of ``sim.jacobian``)."""
+    return mjx.full_m(w.mjx_model, d)
+
+
+def advance(w: Walker, d, qacc):
+    """Semi-implicit Euler update of qvel then qpos, as MuJoCo's for this model's joints (all hinges and
+    slides, so nq = nv and qpos advances by dt qvel; checked at build)."""
+    qvel = d.qvel + w.dt * qacc
+    return d.replace(qvel=qvel, qpos=d.qpos + w.dt * qvel)
 
 
 def sole_points_world(w: Walker, p: WalkerParams, d) -> jax.Array:

@@ -4,6 +4,7 @@ ordering, and an end-to-end tiny search that resumes without losing finished gen
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ CALIB = ROOT / "configs" / "calibrate.toml"
 
 
 @pytest.mark.parametrize("path", [CALIB, ROOT / "configs" / "calibrate_refine.toml",
+                                  ROOT / "configs" / "calibrate_ensemble.toml", ROOT / "configs" / "calibrate_robust.toml",
                                   *sorted((ROOT / "configs" / "calibration").glob("stage*_calibrate.toml"))])
 def test_shipped_calibration_specs_load(path):
     spec = calibrate.load_spec(path)
@@ -148,3 +150,77 @@ def test_robust_spec_pushes_are_cases_of_the_batch():
     j_ok = calibrate.objective(spec, dict(res, push_frac=[1.0, 1.0]), ("none",))
     j_fell = calibrate.objective(spec, dict(res, push_frac=[0.2, 1.0]), ("none",))
     assert j_fell - j_ok == pytest.approx(spec.spec.objective.w_push * 0.8)
+
+
+def test_a_base_walker_outside_a_bound_is_refused_not_moved(tmp_path):
+    """The search starts exactly at the base walker: a base value outside its bounds is an error naming
+    the parameter and the bounds (it used to be clamped, which started the search from another walker)."""
+    text = (ROOT / "configs" / "calibrate_ensemble.toml").read_text().replace(
+        'base_config = "default.toml"', f'base_config = "{ROOT / "configs" / "default.toml"}"')
+    p = tmp_path / "e.toml"
+    p.write_text(text.replace("lo = 0.5\nhi = 1.6", "lo = 0.5\nhi = 1.2"))
+    with pytest.raises(ConfigError, match=r"init.joint_velocity_scale = 1.30853 .* outside \[lo, hi\] = \[0.5, 1.2\]"):
+        calibrate.load_spec(p)
+    p.write_text(text)
+    spec = calibrate.load_spec(p)
+    d = calibrate.candidate_dict(spec, spec.base, calibrate.x0_of(spec, spec.base))
+    for prm in spec.params:  # x0 reproduces every searched value of the base
+        for k in prm.all_keys:
+            assert config.get_dotted(d, k) == pytest.approx(config.get_dotted(spec.base, k), rel=1e-12, abs=1e-15)
+
+
+GOOD = {"speed_m_s": 1.42, "cycle_s": 1.0, "duty_factor": 0.59, "rms_deg": {"hip": 1, "knee": 1, "ankle": 1},
+        "grf_peaks_bw": {"first": 1.1, "second": 1.1}, "grf_x_peak_bw": 0.2, "grf_rms_bw": {"vertical": 0.05},
+        "touchdowns_per_stride": 1.0, "left_touchdowns_per_stride": 1.0}
+
+
+def _res(**change):
+    modes = config.RESET_MODES
+    r = {"t_survived": {m: 70.0 for m in modes}, "total_s": 70.0, "outcome": {m: "walking" for m in modes},
+         "metrics": GOOD, "metrics_by_mode": {m: dict(GOOD) for m in modes}, "push_frac": [1.0, 1.0]}
+    r.update(change)
+    return r
+
+
+def test_acceptance_needs_every_mode_every_bar_and_every_push():
+    spec = calibrate.load_spec(ROOT / "configs" / "calibrate_robust.toml").spec
+    modes = config.RESET_MODES
+    ok = lambda r, last=True, m=modes: calibrate.accepted_candidate(spec, r, last, m)
+    assert ok(_res())
+    assert not ok(_res(), last=False)  # only at the last horizon
+    assert not ok(_res(), m=("none",))  # every mode counted
+    assert not ok(_res(outcome=dict(_res()["outcome"], off="stalled")))
+    by = _res()["metrics_by_mode"]
+    assert not ok(_res(metrics_by_mode=dict(by, both=dict(GOOD, grf_peaks_bw={"first": 1.45, "second": 1.1}))))
+    assert not ok(_res(metrics_by_mode=dict(by, contact=dict(GOOD, speed_m_s=1.26))))
+    assert not ok(_res(metrics_by_mode={m: by[m] for m in modes[:3]}))  # a mode without metrics
+    assert not ok(_res(push_frac=[1.0, 0.99]))  # a push not survived to the end
+
+
+def test_gait_terms_over_all_modes_are_their_mean():
+    spec = calibrate.load_spec(ROOT / "configs" / "calibrate_ensemble.toml").spec
+    assert spec.gait_modes == "all" and spec.stop_on_accept
+    modes = config.RESET_MODES
+    slow = dict(GOOD, speed_m_s=1.32)  # 1 tolerance off the 1.42 target: 1.0 of J per mode it is in
+    base = calibrate.objective(spec, _res(push_frac=[]), modes)
+    one = calibrate.objective(spec, _res(push_frac=[], metrics_by_mode=dict(_res()["metrics_by_mode"], off=slow)), modes)
+    assert one - base == pytest.approx(1.0 / 4)
+    none_only = dataclasses.replace(spec, gait_modes="none")  # the 'none' case's gait alone
+    assert calibrate.objective(none_only, _res(push_frac=[], metrics_by_mode=dict(_res()["metrics_by_mode"], off=slow)),
+                               modes) == pytest.approx(base)
+
+
+def test_bar_term_counts_the_distance_outside_each_bar():
+    spec = calibrate.load_spec(ROOT / "configs" / "calibrate_ensemble.toml").spec
+    assert spec.objective.w_bars == 100.0
+    assert calibrate.bar_excess(GOOD) == 0.0  # inside every bar
+    lo, hi = calibrate.GAIT_BARS["speed_m_s"]
+    assert calibrate.bar_excess(dict(GOOD, speed_m_s=lo - 0.03)) == pytest.approx(0.03 / (hi - lo))
+    assert calibrate.bar_excess(dict(GOOD, speed_m_s=-5.0)) == 1.0  # at most 1 per bar
+    assert calibrate.bar_excess(None) == len(calibrate.GAIT_BARS)  # nothing measurable: every bar missed
+    modes = config.RESET_MODES
+    slow = dict(GOOD, speed_m_s=lo - 0.03)
+    a = calibrate.objective(spec, _res(push_frac=[]), modes)
+    b = calibrate.objective(spec, _res(push_frac=[], metrics_by_mode=dict(_res()["metrics_by_mode"], both=slow)), modes)
+    target_part = ((1.42 - slow["speed_m_s"]) / 0.1) ** 2 / 4  # the fit to the data's target, one mode of four
+    assert b - a == pytest.approx(target_part + 100.0 * 0.03 / (hi - lo) / 4)

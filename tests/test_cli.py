@@ -272,3 +272,26 @@ def test_non_editable_install_finds_its_configs_and_sweeps(tmp_path):
                         "--no-figures"], cwd=elsewhere, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert (elsewhere / "w" / "metrics.json").is_file()
+
+
+def test_compile_cache_goes_where_asked_and_can_be_switched_off(tmp_path, monkeypatch):
+    import jax
+
+    from mjx_walker import cli
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "")
+        monkeypatch.setenv("MJX_WALKER_CACHE_DIR", "0")
+        jax.config.update("jax_compilation_cache_dir", None)
+        cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir is None  # off
+        monkeypatch.setenv("MJX_WALKER_CACHE_DIR", str(tmp_path / "xla"))
+        cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xla") and (tmp_path / "xla").is_dir()
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax"))  # JAX's own setting wins
+        jax.config.update("jax_compilation_cache_dir", None)
+        cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir is None
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
