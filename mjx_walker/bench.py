@@ -31,6 +31,7 @@ import jax
 import numpy as np
 
 from . import __version__, config as config_mod, engine, walker
+from .config import ConfigError
 
 
 def _device_name() -> str:
@@ -175,6 +176,14 @@ def main(args) -> list[dict]:
 
     check_file_target(out)
     cfg = config_mod.load_config(None, dict(config_mod.parse_override(t) for t in getattr(args, "set", [])))
+    nproc = os.cpu_count() if args.mujoco_c is None else args.mujoco_c
+    if nproc:  # checked before anything runs
+        from . import sweep as sweep_mod
+
+        sw0 = sweep_mod.load(args.sweep, tuple(getattr(args, "sweep_set", None) or ())) if args.sweep else None
+        if cfg.sim.contact_damping == "implicit" or (sw0 is not None and sw0.variants[0].sim.contact_damping == "implicit"):
+            raise ConfigError("--mujoco-c with sim.contact_damping = implicit: the MuJoCo C baseline steps the ground "
+                              "dampers explicitly (mj_step), so it is not the same integrator; pass --mujoco-c 0")
     rows: list[dict] = []
     meta = {"mjx_walker_version": __version__, "jax_version": jax.__version__, "host": platform.node(),
             "cpu_count": os.cpu_count(), "date": datetime.datetime.now().isoformat(timespec="seconds")}
@@ -199,7 +208,6 @@ def main(args) -> list[dict]:
         rows.append(cpu_row(getattr(args, "cpu_batch", 256), args.seconds, n))
         log(table(rows[-1:]))
         save()
-    nproc = os.cpu_count() if args.mujoco_c is None else args.mujoco_c
     if nproc:
         rows.extend(mujoco_c_rows(sw, run_dir, nproc, args.seconds, np.random.default_rng(0)))
         save()

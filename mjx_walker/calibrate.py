@@ -256,6 +256,13 @@ def x0_of(calib: Calibration, base: dict) -> np.ndarray:
     x = []
     for i, prm in enumerate(calib.params):
         v = float(config_mod.get_dotted(base, prm.all_keys[0])) if prm.kind == "set" else 1.0
+        if prm.kind == "set":
+            others = {k: float(config_mod.get_dotted(base, k)) for k in prm.all_keys[1:]}
+            if any(o != v for o in others.values()):
+                raise ConfigError(f"param[{i}] ({prm.label}): kind 'set' writes one value to every key, but the base "
+                                  f"config's values differ ({prm.all_keys[0]} = {v:g}, "
+                                  + ", ".join(f"{k} = {o:g}" for k, o in others.items())
+                                  + "): the search would not start at the base walker; use kind 'scale'")
         if not prm.lo <= v <= prm.hi:
             what = f"{prm.all_keys[0]} = {v:g} in the base config" if prm.kind == "set" else "the base (factor 1)"
             raise ConfigError(f"param[{i}] ({prm.label}): {what} lies outside [lo, hi] = [{prm.lo:g}, {prm.hi:g}]; "
@@ -370,8 +377,9 @@ def objective(calib, res: dict, modes_counted: tuple[str, ...]) -> float:
             pen = obj.cap if not np.isfinite(v) else min(obj.cap, ((v - obj.targets[t]) / obj.tolerances[t]) ** 2)
             J += pen / len(gait)
     J += obj.w_push * sum(1.0 - f for f in res.get("push_frac", ()))
-    if obj.w_bars:
-        J += obj.w_bars * sum(bar_excess(m) for m in gait) / len(gait)
+    if obj.w_bars:  # the bars of every counted mode with metrics (acceptance asks them of every mode)
+        bars = [by_mode[m] for m in modes_counted if m in by_mode] or gait
+        J += obj.w_bars * sum(bar_excess(m) for m in bars) / len(bars)
     return float(J)
 
 
@@ -552,7 +560,8 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
             st["generation"] = gen
             st["wall_s"] = wall
             _write_outputs(dirs[i], st, calib)
-            (dirs[i] / "state.pkl").write_bytes(pickle.dumps(st))
+            blob = pickle.dumps(st)
+            outputs.atomic_write(dirs[i] / "state.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
     return [st.get("accepted") or st["best"] for st in states] if spec.stop_on_accept else [st["best"] for st in states]
 
 
@@ -584,7 +593,7 @@ def walk_config(calib: Calibration, cand: dict) -> dict:
 def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
     hist = st["history"]
     with open(out / "history.csv", "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=list(hist[0]))
+        wr = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in hist for k in r)))  # rows may gain keys
         wr.writeheader()
         wr.writerows(hist)
     best = st["best"]
@@ -602,7 +611,8 @@ def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
         (out / "accepted.toml").write_text(head + config_mod.dumps_toml(walk_config(calib, acc["config"])))
         (out / "accepted.json").write_text(json.dumps(jsonable({k: v for k, v in acc.items() if k != "config"}),
                                                       indent=2) + "\n")
-    if len(hist) % 5 == 0 or st["generation"] >= calib.spec.max_generations or not (out / "convergence.png").exists():
+    if (len(hist) % 5 == 0 or st["generation"] >= calib.spec.max_generations or st.get("accepted") is not None
+            or not (out / "convergence.png").exists()):
         try:  # every 5 generations (history.csv holds every number)
             _plot_history(hist, out / "convergence.png")
         except ImportError:  # pragma: no cover - an image without matplotlib

@@ -71,23 +71,27 @@ def heel_contact(touchdown, last_liftoff, step, min_swing):
     return touchdown & ((last_liftoff < 0) | (step - last_liftoff >= min_swing))
 
 
-def damping_matrix(jac, fx, fz, touching, cx, cz, mu=0.0):
-    """(nv, nv) C = sum over damped point directions of c J_i^T J_i: the derivative -dF/dqvel of the
-    ground forces' damper terms, for an implicit Euler step.
 
-    A vertical damper counts where the point is below ground and its force is not clipped at zero
-    (F_z > 0); a horizontal one where the point is below ground and not sliding (a capped force does
-    not depend on the velocity).
+def damper_weights(fx, fz, touching, cx, cz, mu=0.0):
+    """(wx, wz), each (2, 4): the damping (N s/m) of each point direction that an implicit step treats
+    implicitly -- c_z where the point is below ground and its vertical force is not clipped at zero, c_x
+    where it is below ground and not sliding. A sliding point's force mu F_z depends on the velocity only
+    through F_z; that coupling is left explicit (so the capped force uses the start-of-step F_z)."""
+    xp = namespace(fx, fz, cx)
+    wz = xp.where(touching & (fz > 0.0), cz, 0.0) * xp.ones_like(fz)
+    sliding = (mu > 0) & (xp.abs(fx) >= mu * fz)
+    wx = xp.where(touching & ~sliding, cx, 0.0) * xp.ones_like(fx)
+    return wx, wz
+
+
+def damping_matrix(jac, wx, wz):
+    """(nv, nv) C = sum over points of wx J_x^T J_x + wz J_z^T J_z: minus the derivative of the ground
+    forces' damper terms with respect to qvel, for an implicit Euler step.
 
     Args:
       jac: (2, 4, nv, 3) translational Jacobians of the sole points.
-      fx, fz: (2, 4) the point forces (N) of :func:`point_forces`; touching: (2, 4) bool.
-      cx, cz: damping per point (N s/m); mu: the Coulomb limit (0: none).
+      wx, wz: (2, 4) damping per point direction (N s/m) of :func:`damper_weights`.
     """
-    xp = namespace(jac, fx, fz, cx)
-    wz = xp.where(touching & (fz > 0.0), cz, 0.0)
-    sliding = (mu > 0) & (xp.abs(fx) >= mu * fz)
-    wx = xp.where(touching & ~sliding, cx, 0.0)
+    xp = namespace(jac, wx)
     jx, jz = jac[..., 0], jac[..., 2]
-    return (xp.einsum("fpv,fpw,fp->vw", jx, jx, wx * xp.ones_like(fx))
-            + xp.einsum("fpv,fpw,fp->vw", jz, jz, wz * xp.ones_like(fz)))
+    return xp.einsum("fpv,fpw,fp->vw", jx, jx, wx) + xp.einsum("fpv,fpw,fp->vw", jz, jz, wz)

@@ -49,8 +49,11 @@ def _ground(w: walker.Walker, p: WalkerParams, s: State, d):
     in_contact, touchdown, liftoff = contact.foot_contact(foot_fz, s.in_contact, p.contact_on, p.contact_off)
     hc = contact.heel_contact(touchdown, s.last_liftoff, s.step, p.min_swing)
     grf = jnp.stack([fx.sum(-1), foot_fz], axis=-1)
-    damp = contact.damping_matrix(jac, fx, fz, touching, p.cx, p.cz, p.mu) if w.implicit_contact else None
-    return qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, damp
+    implicit = None
+    if w.implicit_contact:
+        wx, wz = contact.damper_weights(fx, fz, touching, p.cx, p.cz, p.mu)
+        implicit = (contact.damping_matrix(jac, wx, wz), jac, wx, wz)
+    return qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, implicit
 
 
 def _muscles(w: walker.Walker, p: WalkerParams, s: State, history, frozen):
@@ -119,7 +122,7 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
     idx = w.index
     stop = done(p, s)
     d = _position(w, s)
-    qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, damp = _ground(w, p, s, d)
+    qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, implicit = _ground(w, p, s, d)
 
     # Rhythm generator (eqs. 4, 6, 7): the reset mode is data; the events may reach it late.
     events, ev = delays.delayed(s.history.events, s.step, jnp.stack([touchdown, liftoff]),
@@ -132,7 +135,11 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
     # Pattern formation and muscles (eqs. 1-3, 5), driven by the phases at the start of the step.
     act, tau, history = _muscles(w, p, s, s.history.replace(events=events), stop)
     qfrc = qfrc.at[jnp.array(idx.leg_dof)].add(tau.reshape(6)) + push.generalized_force(w, p, s, d)
-    d = _integrate(w, d, qfrc, damp)
+    d = _integrate(w, d, qfrc, None if implicit is None else implicit[0])
+    if implicit is not None:  # record the ground force the step applied: its dampers at the new velocity
+        _, jac, wx, wz = implicit
+        dv = jnp.einsum("fpvi,v->fpi", jac, d.qvel - s.qvel)
+        grf = grf - jnp.stack([(wx * dv[..., 0]).sum(-1), (wz * dv[..., 2]).sum(-1)], axis=-1)
 
     n = s.step + 1
     code, stall_x = outcome.check(w, p, n, d.qpos, d.qvel, s.stall_x)

@@ -37,7 +37,7 @@ def test_damping_matrix_is_minus_the_ground_forces_velocity_derivative(w, params
     wi = dataclasses.replace(w, implicit_contact=True)
     d = step_mod._position(wi, sunk)
     out = step_mod._ground(wi, params, sunk, d)
-    damp, touching = np.asarray(out[-1]), np.asarray(out[3])
+    damp, touching = np.asarray(out[-1][0]), np.asarray(out[3])
     assert touching.sum() >= 2 and np.abs(damp).max() > 10.0  # points in contact: a real test
 
     def qfrc(qvel):
@@ -71,3 +71,17 @@ def test_contact_damping_is_a_compiled_model_choice_and_validated():
     cfg = config.load_config(None, {"sim.contact_damping": "implicit"})
     assert walker.make_walker(cfg).implicit_contact
     assert not walker.make_walker(config.load_config(None)).implicit_contact
+
+
+def test_recorded_ground_force_is_the_force_the_implicit_step_applied(cfg, params, sunk):
+    """The GRF recorded after an implicit step is the force the step applied: the start-of-step force
+    with each damper evaluated at the end-of-step velocity (F - c J dv), not the start-of-step force."""
+    w_imp = dataclasses.replace(walker.make_walker(cfg), implicit_contact=True)
+    d = step_mod._position(w_imp, sunk)
+    out = step_mod._ground(w_imp, params, sunk, d)
+    _, jac, wx, wz = out[-1]
+    new = step_mod.step(w_imp, params, sunk)
+    dv = np.einsum("fpvi,v->fpi", np.asarray(jac), np.asarray(new.qvel - sunk.qvel))
+    applied_z = np.asarray(out[1])[..., 1] - (np.asarray(wz) * dv[..., 2]).sum(-1)
+    np.testing.assert_allclose(np.asarray(new.grf)[..., 1], applied_z, rtol=1e-12, atol=1e-9)
+    assert np.abs(np.asarray(new.grf) - np.asarray(out[1])).max() > 1e-6  # differs from the start-of-step force
