@@ -27,10 +27,8 @@ for stage in "$@"; do
     dtol) mj sweep delay_tolerance --out $W/delay_tolerance --quiet ;;
     dfig5) mj sweep fig5_delays --out $W/fig5_delays --set engine.accept_on_orbit=true --quiet ;;
     raw) mj bench --batches 1 4096 16384 65536 131072 --seconds 1 --mujoco-c 0 --out $W/bench_raw.json --quiet ;;
-    ens) run timeout 180 python3 -m mjx_walker.cli calibrate configs/calibrate_ensemble.toml --seeds 1-8 --out $W/ens
-         mj modes $W/ens/seed-*/best.toml --seconds 60 --settle 10 --out $W/ens_modes.json
-         cfgs=$(ls $W/ens/seed-*/best.toml | sed 's/.*/"&"/' | paste -sd, -)
-         mj sweep fig5_coarse --set "config=[$cfgs]" --set engine.accept_on_orbit=true --out $W/ens_fig5 --quiet ;;
+    ens) mj sweep ensemble --out $W/ensemble --quiet ;;
+    friction) mj sweep friction --out $W/friction --quiet ;;
     robust) run timeout ${ROBUST_S:-180} python3 -m mjx_walker.cli calibrate configs/calibrate_robust.toml --out $W/robust \
               $( [ -f $W/robust/state.pkl ] && echo --resume )
             [ -f $W/robust/accepted.toml ] && mj modes $W/robust/accepted.toml --seconds 60 --settle 10 --out $W/robust_modes.json ;;

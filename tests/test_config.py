@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from pathlib import Path
 import tomllib
 
 import pytest
@@ -30,16 +31,24 @@ def _error(data) -> str:
     return str(exc.value)
 
 
-@pytest.mark.parametrize("name", ["default.toml", "substitute_gains.toml", "substitute.toml"])
+CALIBRATED = ["default.toml", "robust.toml"] + [f"ensemble/{p.name}" for p in
+                                                 sorted((Path(__file__).resolve().parents[1] / "configs" / "ensemble").glob("*.toml"))]
+
+
+def test_the_ensemble_has_at_least_eight_walkers():
+    assert len([n for n in CALIBRATED if n.startswith("ensemble/")]) >= 8
+
+
+@pytest.mark.parametrize("name", CALIBRATED + ["substitute_gains.toml", "substitute.toml"])
 def test_shipped_configs_keep_the_papers_values(default_config_path, name):
-    """Every shipped config validates, with the paper's values where the paper gives them (sigma is
-    calibrated in the default: a listed deviation)."""
+    """Every shipped walker validates, with the paper's values where the paper gives them (sigma is
+    calibrated in the default, the robust walker and the ensemble: a listed deviation)."""
     cfg = config.load_config(default_config_path.parent / name)
     assert isinstance(cfg, config.WalkerConfig)
     assert cfg.body.mass_kg == 56.7
     assert cfg.cpg.omega_rad_s == pytest.approx(2 * math.pi)
     assert cfg.controller.kappa == 190.0
-    assert cfg.controller.sigma == 8.0 or name == "default.toml"
+    assert cfg.controller.sigma == 8.0 or name in CALIBRATED
     assert (cfg.cpg.k_delta, cfg.cpg.k_hat) == (1.0, 10.0)
     assert (cfg.ground.kz_N_m, cfg.ground.cz_Ns_m, cfg.ground.kx_N_m, cfg.ground.cx_Ns_m) == (2.5e4, 5e2, 5e3, 1e2)
     assert cfg.joints.neutral_knee_rad == -0.52
