@@ -164,10 +164,12 @@ def test_sigint_saves_progress_and_resume_finishes_identically(tmp_path):
     r = _cli(*args, "--out", str(ref), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "int"
-    # SIGINT at its default in the child: a shell's background job (e.g. `pytest &`) inherits it ignored
-    proc = subprocess.Popen([sys.executable, "-m", "mjx_walker.cli", *args, "--out", str(out)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # The child sets Python's own SIGINT handler first: a shell's background job (e.g. `pytest &`) inherits
+    # SIGINT ignored, and Python then installs no KeyboardInterrupt handler (no preexec_fn: JAX's threads).
+    boot = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from mjx_walker.cli import main; sys.exit(main(sys.argv[1:]))")
+    proc = subprocess.Popen([sys.executable, "-c", boot, *args, "--out", str(out)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while not (out / "checkpoint.npz").exists() and proc.poll() is None and time.time() - t0 < 600:
         time.sleep(0.05)
