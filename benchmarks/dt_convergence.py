@@ -15,9 +15,9 @@ import json
 import time
 from pathlib import Path
 
-from mjx_walker import config as config_mod, walker
+from mjx_walker import config as config_mod
 from mjx_walker.analysis import jsonable
-from mjx_walker.calibrate import Job, evaluate_jobs, gait_bars
+from mjx_walker.calibrate import check_modes
 from mjx_walker.config import RESET_MODES
 
 
@@ -30,33 +30,28 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--out", default=None, help="JSON results file")
     args = ap.parse_args(argv)
+    path = args.config or str(config_mod.default_config_path())
     rows = []
     for damping in args.damping:
         for dt_ms in args.dt:
-            cfg = config_mod.load_config(args.config, {"sim.dt_s": dt_ms / 1000.0, "sim.contact_damping": damping})
-            w = walker.make_walker(cfg)
-            jobs = [Job(cfg, m, args.settle, args.seconds, metrics=True) for m in RESET_MODES]
             t0 = time.perf_counter()
-            res, info = evaluate_jobs(w, jobs, min(args.seconds, 20.0), cfg.sim.record_interval_s)
-            for m, r in zip(RESET_MODES, res):
-                met = r.get("metrics") or {}
-                bars = gait_bars(met) if met else {}
-                row = {"dt_ms": dt_ms, "contact_damping": damping, "mode": m, "outcome": r["outcome"],
-                       "walked_s": r["t_survived"] - args.settle, "wall_s": time.perf_counter() - t0,
-                       "bars_met": bool(bars) and all(ok for _, ok in bars.values())}
-                for k in ("cycle_s", "duty_factor", "speed_m_s"):
+            r = check_modes([path], args.seconds, args.settle,  # the `modes` command at this dt
+                            overrides={"sim.dt_s": dt_ms / 1000.0, "sim.contact_damping": damping})[0]
+            for m in RESET_MODES:
+                met = r["metrics_by_mode"][m] or {}
+                row = {"dt_ms": dt_ms, "contact_damping": damping, "mode": m, "outcome": r["outcome"][m],
+                       "walked_s": r["survived_s"][m], "wall_s": time.perf_counter() - t0,
+                       "bars_met": bool(met) and all(ok for _, ok in r["bars"][m].values())}
+                for k in ("cycle_s", "duty_factor", "speed_m_s", "rms_deg", "grf_peaks_bw"):
                     row[k] = met.get(k)
-                row["rms_deg"] = met.get("rms_deg")
-                row["grf_peaks_bw"] = met.get("grf_peaks_bw")
                 rows.append(row)
-                print(f"{damping:8s} dt {dt_ms:5.2f} ms {m:8s} {r['outcome']:8s} walked {row['walked_s']:5.1f} s  "
+                print(f"{damping:8s} dt {dt_ms:5.2f} ms {m:8s} {row['outcome']:8s} walked {row['walked_s']:5.1f} s  "
                       f"cycle {row['cycle_s'] or float('nan'):.4f}  duty {row['duty_factor'] or float('nan'):.4f}  "
                       f"speed {row['speed_m_s'] or float('nan'):.3f}  bars {'met' if row['bars_met'] else 'MISSED'}",
                       flush=True)
             if args.out:
                 Path(args.out).write_text(json.dumps(jsonable(rows), indent=2) + "\n")
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

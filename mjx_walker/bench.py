@@ -64,10 +64,10 @@ def raw_row(cfg, batch: int, seconds: float, unroll: int = 1) -> dict:
             "contact_damping": cfg.sim.contact_damping, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
-def sweep_row(name: str, out_dir: Path, log=None, overrides=()) -> tuple[dict, object]:
+def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
+    """The ``mjx-sweep`` row: the loaded sweep ``sw`` (file ``name``, ``--sweep-set`` ``overrides``) run end to end."""
     from . import sweep
 
-    sw = sweep.load(name, overrides)
     t0 = time.perf_counter()
     ds = sweep.run(sw, out_dir, progress_bar=False, log=log)
     wall = time.perf_counter() - t0
@@ -81,7 +81,7 @@ def sweep_row(name: str, out_dir: Path, log=None, overrides=()) -> tuple[dict, o
            "batch_sizes": json.loads(a["batch_sizes"]), "peak_bytes": _peak_bytes(),
            "peak_device_bytes": a.get("peak_device_bytes"), "sweep_set": list(overrides),
            "dt_s": float(a["dt_s"]) if "dt_s" in a else None}
-    return row, (sw, out_dir)
+    return row
 
 
 def cpu_row(batch: int, seconds: float, devices: int) -> dict:
@@ -176,12 +176,16 @@ def main(args) -> list[dict]:
 
     check_file_target(out)
     cfg = config_mod.load_config(None, dict(config_mod.parse_override(t) for t in getattr(args, "set", [])))
-    nproc = os.cpu_count() if args.mujoco_c is None else args.mujoco_c
-    if nproc:  # checked before anything runs
+    sweep_set = tuple(getattr(args, "sweep_set", None) or ())
+    if args.sweep:  # loaded (and so validated) before anything runs
         from . import sweep as sweep_mod
 
-        sw0 = sweep_mod.load(args.sweep, tuple(getattr(args, "sweep_set", None) or ())) if args.sweep else None
-        if cfg.sim.contact_damping == "implicit" or (sw0 is not None and sw0.variants[0].sim.contact_damping == "implicit"):
+        sw = sweep_mod.load(args.sweep, sweep_set)
+    else:
+        sw = None
+    nproc = os.cpu_count() if args.mujoco_c is None else args.mujoco_c
+    if nproc:
+        if cfg.sim.contact_damping == "implicit" or (sw is not None and sw.variants[0].sim.contact_damping == "implicit"):
             raise ConfigError("--mujoco-c with sim.contact_damping = implicit: the MuJoCo C baseline steps the ground "
                               "dampers explicitly (mj_step), so it is not the same integrator; pass --mujoco-c 0")
     rows: list[dict] = []
@@ -197,11 +201,10 @@ def main(args) -> list[dict]:
         rows.append(raw_row(cfg, b, args.seconds, getattr(args, "unroll", 1)))
         log(table(rows[-1:]))
         save()
-    sw = run_dir = None
-    if args.sweep:
+    run_dir = None
+    if sw is not None:
         run_dir = Path(args.sweep_out) if getattr(args, "sweep_out", None) else Path(tempfile.mkdtemp(prefix="bench-sweep-"))
-        row, (sw, run_dir) = sweep_row(args.sweep, run_dir, log, tuple(getattr(args, "sweep_set", None) or ()))
-        rows.append(row)
+        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set))
         log(table(rows[-1:]))
         save()
     for n in getattr(args, "cpu_devices", None) or []:

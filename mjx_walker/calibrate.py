@@ -562,7 +562,7 @@ def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False,
             _write_outputs(dirs[i], st, calib)
             blob = pickle.dumps(st)
             outputs.atomic_write(dirs[i] / "state.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
-    return [st.get("accepted") or st["best"] for st in states] if spec.stop_on_accept else [st["best"] for st in states]
+    return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
 
 
 def accepted_candidate(spec: CalibSpec, res: dict, last_horizon: bool, modes: tuple[str, ...]) -> bool:
@@ -596,22 +596,22 @@ def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
         wr = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in hist for k in r)))  # rows may gain keys
         wr.writeheader()
         wr.writerows(hist)
+    def walker_files(name, rec, header):  # NAME.toml (a full walker config) and NAME.json (its record)
+        (out / f"{name}.toml").write_text(header + config_mod.dumps_toml(walk_config(calib, rec["config"])))
+        (out / f"{name}.json").write_text(json.dumps(jsonable({k: v for k, v in rec.items() if k != "config"}),
+                                                     indent=2) + "\n")
+
     best = st["best"]
-    header = (f"# Found by `mjx-walker calibrate` (seed {st['seed']}), generation {best['generation']}, "
-              f"horizon {best['horizon_s']} s, J = {best['J']:.4f}.\n")
-    (out / "best.toml").write_text(header + config_mod.dumps_toml(walk_config(calib, best["config"])))
-    (out / "best.json").write_text(json.dumps(jsonable({k: v for k, v in best.items() if k != "config"}),
-                                              indent=2) + "\n")
+    walker_files("best", best, f"# Found by `mjx-walker calibrate` (seed {st['seed']}), generation {best['generation']}, "
+                               f"horizon {best['horizon_s']} s, J = {best['J']:.4f}.\n")
     acc = st.get("accepted")
     if acc is not None:
-        head = (f"# Accepted by `mjx-walker calibrate` (seed {st['seed']}, stop_on_accept): generation "
-                f"{acc['generation']}, {acc['n_accepted_in_generation']} of the generation's candidates accepted, "
-                f"this one the lowest J = {acc['J']:.4f}; every mode walked {acc['horizon_s']} s after "
-                f"{calib.spec.settle_s} s of settling, every gait bar met in every mode.\n")
-        (out / "accepted.toml").write_text(head + config_mod.dumps_toml(walk_config(calib, acc["config"])))
-        (out / "accepted.json").write_text(json.dumps(jsonable({k: v for k, v in acc.items() if k != "config"}),
-                                                      indent=2) + "\n")
-    if (len(hist) % 5 == 0 or st["generation"] >= calib.spec.max_generations or st.get("accepted") is not None
+        walker_files("accepted", acc,
+                     f"# Accepted by `mjx-walker calibrate` (seed {st['seed']}, stop_on_accept): generation "
+                     f"{acc['generation']}, {acc['n_accepted_in_generation']} of the generation's candidates accepted, "
+                     f"this one the lowest J = {acc['J']:.4f}; every mode walked {acc['horizon_s']} s after "
+                     f"{calib.spec.settle_s} s of settling, every gait bar met in every mode.\n")
+    if (len(hist) % 5 == 0 or st["generation"] >= calib.spec.max_generations or acc is not None
             or not (out / "convergence.png").exists()):
         try:  # every 5 generations (history.csv holds every number)
             _plot_history(hist, out / "convergence.png")

@@ -71,7 +71,6 @@ def heel_contact(touchdown, last_liftoff, step, min_swing):
     return touchdown & ((last_liftoff < 0) | (step - last_liftoff >= min_swing))
 
 
-
 def damper_weights(fx, fz, touching, cx, cz, mu=0.0):
     """(wx, wz), each (2, 4): the damping (N s/m) of each point direction that an implicit step treats
     implicitly -- c_z where the point is below ground and its vertical force is not clipped at zero, c_x

@@ -49,11 +49,8 @@ def _ground(w: walker.Walker, p: WalkerParams, s: State, d):
     in_contact, touchdown, liftoff = contact.foot_contact(foot_fz, s.in_contact, p.contact_on, p.contact_off)
     hc = contact.heel_contact(touchdown, s.last_liftoff, s.step, p.min_swing)
     grf = jnp.stack([fx.sum(-1), foot_fz], axis=-1)
-    implicit = None
-    if w.implicit_contact:
-        wx, wz = contact.damper_weights(fx, fz, touching, p.cx, p.cz, p.mu)
-        implicit = (contact.damping_matrix(jac, wx, wz), jac, wx, wz)
-    return qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, implicit
+    dampers = (jac, *contact.damper_weights(fx, fz, touching, p.cx, p.cz, p.mu)) if w.implicit_contact else None
+    return qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, dampers
 
 
 def _muscles(w: walker.Walker, p: WalkerParams, s: State, history, frozen):
@@ -72,19 +69,20 @@ def _muscles(w: walker.Walker, p: WalkerParams, s: State, history, frozen):
     return a, muscles.joint_torque(F, p.arms), history.replace(prop=prop, motor=motor)
 
 
-def _integrate(w: walker.Walker, d, qfrc, damp=None):
-    """Semi-implicit Euler. ``damp`` (nv, nv): the ground dampers' J^T c J, made implicit beside the joint
-    viscosity D: (M + dt (D + C)) qacc = f, so the damper forces act at the end-of-step velocity."""
+def _integrate(w: walker.Walker, d, qfrc, dampers=None):
+    """Semi-implicit Euler. ``dampers`` (sole-point Jacobians, wx, wz; ``sim.contact_damping = "implicit"``):
+    the ground dampers' C = J^T c J made implicit beside the joint viscosity D, (M + dt (D + C)) qacc = f,
+    so the damper forces act at the end-of-step velocity."""
     m = w.mjx_model
     d = d.replace(qfrc_applied=qfrc)
     d = mjx.com_vel(m, d)
     d = mjx.passive(m, d)
     d = mjx.rne(m, d)
     d = d.replace(qfrc_smooth=d.qfrc_passive - d.qfrc_bias + qfrc)
-    if damp is None:
+    if dampers is None:
         return mjx.euler(m, d)
-    dt = w.dt
-    a = walker.full_mass(w, d) + dt * (jnp.diag(jnp.asarray(w.mj_model.dof_damping, d.qvel.dtype)) + damp)
+    damp = contact.damping_matrix(*dampers)
+    a = walker.full_mass(w, d) + w.dt * (jnp.diag(jnp.asarray(w.mj_model.dof_damping, d.qvel.dtype)) + damp)
     qacc = linalg.cho_solve_small(a, d.qfrc_smooth)
     return walker.advance(w, d, qacc)
 
@@ -122,7 +120,7 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
     idx = w.index
     stop = done(p, s)
     d = _position(w, s)
-    qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, implicit = _ground(w, p, s, d)
+    qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, dampers = _ground(w, p, s, d)
 
     # Rhythm generator (eqs. 4, 6, 7): the reset mode is data; the events may reach it late.
     events, ev = delays.delayed(s.history.events, s.step, jnp.stack([touchdown, liftoff]),
@@ -135,9 +133,9 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
     # Pattern formation and muscles (eqs. 1-3, 5), driven by the phases at the start of the step.
     act, tau, history = _muscles(w, p, s, s.history.replace(events=events), stop)
     qfrc = qfrc.at[jnp.array(idx.leg_dof)].add(tau.reshape(6)) + push.generalized_force(w, p, s, d)
-    d = _integrate(w, d, qfrc, None if implicit is None else implicit[0])
-    if implicit is not None:  # record the ground force the step applied: its dampers at the new velocity
-        _, jac, wx, wz = implicit
+    d = _integrate(w, d, qfrc, dampers)
+    if dampers is not None:  # record the ground force the step applied: its dampers at the new velocity
+        jac, wx, wz = dampers
         dv = jnp.einsum("fpvi,v->fpi", jac, d.qvel - s.qvel)
         grf = grf - jnp.stack([(wx * dv[..., 0]).sum(-1), (wz * dv[..., 2]).sum(-1)], axis=-1)
 

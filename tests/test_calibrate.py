@@ -32,6 +32,15 @@ def _write(tmp_path, text):
     return p
 
 
+def _tiny_spec(horizons: str) -> str:
+    """calibrate.toml cut down to a search of seconds: population 4, one generation, these horizons."""
+    return (CALIB.read_text()
+            .replace('base_config = "substitute_gains.toml"', f'base_config = "{ROOT / "configs" / "substitute_gains.toml"}"')
+            .replace("population = 512", "population = 4").replace("max_generations = 60", "max_generations = 1")
+            .replace("horizons_s = [3.0, 6.0, 12.0, 20.0, 30.0, 60.0]", f"horizons_s = {horizons}")
+            .replace("settle_s = 5.0", "settle_s = 0.1").replace("record_last_s = 10.0", "record_last_s = 1.0"))
+
+
 def test_spec_errors_name_the_field(tmp_path):
     with pytest.raises(ConfigError, match="unknown key 'param\\[21\\].populaton'"):
         calibrate.load_spec(_write(tmp_path, "\npopulaton = 3\n"))  # lands in the last [[param]] table
@@ -85,11 +94,7 @@ def test_objective_ranks_survival_first():
 
 def test_tiny_search_runs_and_resumes(tmp_path):
     """Two generations in two calls (the second resumes): history keeps generation 1 as written."""
-    text = (CALIB.read_text()
-            .replace('base_config = "substitute_gains.toml"', f'base_config = "{ROOT / "configs" / "substitute_gains.toml"}"')
-            .replace("population = 512", "population = 4").replace("max_generations = 60", "max_generations = 1")
-            .replace("horizons_s = [3.0, 6.0, 12.0, 20.0, 30.0, 60.0]", "horizons_s = [0.3, 0.6]")
-            .replace("settle_s = 5.0", "settle_s = 0.1").replace("record_last_s = 10.0", "record_last_s = 1.0"))
+    text = _tiny_spec("[0.3, 0.6]")
     p = tmp_path / "tiny.toml"
     p.write_text(text)
     out = tmp_path / "run"
@@ -123,11 +128,7 @@ def test_model_sections_cannot_be_searched(tmp_path):
 def test_several_seeds_share_one_batch_and_keep_their_own_outputs(tmp_path):
     """--seeds: independent searches (each its own folder, history and best config) in one rollout per
     generation; different seeds sample different candidates."""
-    text = (CALIB.read_text()
-            .replace('base_config = "substitute_gains.toml"', f'base_config = "{ROOT / "configs" / "substitute_gains.toml"}"')
-            .replace("population = 512", "population = 4").replace("max_generations = 60", "max_generations = 1")
-            .replace("horizons_s = [3.0, 6.0, 12.0, 20.0, 30.0, 60.0]", "horizons_s = [0.3]")
-            .replace("settle_s = 5.0", "settle_s = 0.1").replace("record_last_s = 10.0", "record_last_s = 1.0"))
+    text = _tiny_spec("[0.3]")
     p = tmp_path / "tiny.toml"
     p.write_text(text)
     best = calibrate.calibrate(p, tmp_path / "run", seeds=[1, 2], log=lambda m: None)

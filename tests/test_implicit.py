@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_walker import config, linalg, step as step_mod, walker
+from mjx_walker import config, contact, linalg, step as step_mod, walker
 
 
 def test_small_cholesky_solve_matches_numpy():
@@ -37,7 +37,7 @@ def test_damping_matrix_is_minus_the_ground_forces_velocity_derivative(w, params
     wi = dataclasses.replace(w, implicit_contact=True)
     d = step_mod._position(wi, sunk)
     out = step_mod._ground(wi, params, sunk, d)
-    damp, touching = np.asarray(out[-1][0]), np.asarray(out[3])
+    damp, touching = np.asarray(contact.damping_matrix(*out[-1])), np.asarray(out[3])
     assert touching.sum() >= 2 and np.abs(damp).max() > 10.0  # points in contact: a real test
 
     def qfrc(qvel):
@@ -79,7 +79,7 @@ def test_recorded_ground_force_is_the_force_the_implicit_step_applied(cfg, param
     w_imp = dataclasses.replace(walker.make_walker(cfg), implicit_contact=True)
     d = step_mod._position(w_imp, sunk)
     out = step_mod._ground(w_imp, params, sunk, d)
-    _, jac, wx, wz = out[-1]
+    jac, wx, wz = out[-1]
     new = step_mod.step(w_imp, params, sunk)
     dv = np.einsum("fpvi,v->fpi", np.asarray(jac), np.asarray(new.qvel - sunk.qvel))
     applied_z = np.asarray(out[1])[..., 1] - (np.asarray(wz) * dv[..., 2]).sum(-1)
