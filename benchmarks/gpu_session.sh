@@ -40,6 +40,13 @@ for stage in "$@"; do
               --sweep-set sim.contact_damping=implicit --sweep-out $W/fig5_fast_warm --out $W/bench_fast_warm.json --quiet ;;
     base) mj bench --batches 1 16384 65536 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-out $W/fig5_accept --out $W/bench_base.json --quiet ;;
+    kernels) run python3 benchmarks/step_kernels.py --batch 1024 --out $W/kernels_default.json
+             run python3 benchmarks/step_kernels.py --batch 1024 --set sim.dt_s=0.001 --set sim.contact_damping=implicit \
+               --out $W/kernels_implicit.json ;;
+    fasthost) mj sweep fig5 --out $W/fig5_fast_host${HOST_BELOW:-64} --set engine.accept_on_orbit=true --set sim.dt_s=0.001 \
+              --set sim.contact_damping=implicit --set engine.host_below=${HOST_BELOW:-64} --quiet ;;
+    hostcpu) mj bench --batches 1 --seconds 1 --mujoco-c 0 --cpu-devices 16 --cpu-batch ${CPU_BATCH:-64} \
+              --out $W/bench_hostcpu${CPU_BATCH:-64}.json --quiet ;;
     *) run bash -c "$stage" ;;
   esac
 done

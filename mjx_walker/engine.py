@@ -12,6 +12,10 @@ chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap
   start from);
 - compact (``compact=True``): gather the cases still running into a smaller batch (sizes halve, so at
   most log2(B) shapes are compiled) so ended cases cost nothing further;
+- hand small batches to the host (``host_below=N``): a batch of at most N cases (from the start, or
+  once compaction brings it there) is stepped on the host's CPU devices instead of the accelerator. A GPU
+  steps a small batch at its launch-bound floor (about 0.2 ms per step whatever the batch), a CPU core
+  steps one case in about 0.06 ms; the precision stays the process's (float32 where the accelerator is);
 - checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
   SIGTERM; ``rollout(..., checkpoint=path, resume=True)`` continues from it and ends with the same arrays as an
   uninterrupted run (same chunks, same batch shapes, same lanes);
@@ -154,6 +158,7 @@ class _Devices:
     def __init__(self, devices=None):
         self.devices = list(devices) if devices is not None else jax.local_devices()
         self.n = len(self.devices)
+        self.cpu = self.devices[0].platform == "cpu"
         self.mesh = Mesh(np.array(self.devices), ("cases",)) if self.n > 1 else None
 
     def put(self, tree):
@@ -187,7 +192,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             progress=None, checkpoint: str | Path | None = None, checkpoint_s: float = 30.0,
             resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
             stop_when_done: bool = True, interrupt_after_chunks: int | None = None,
-            min_bucket: int | None = None, unroll: int = 1) -> RolloutResult:
+            min_bucket: int | None = None, unroll: int = 1, host_below: int = 0,
+            host_devices=None) -> RolloutResult:
     """Advance a batch of cases by up to ``steps`` steps (see module docstring).
 
     Args:
@@ -204,6 +210,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
       devices: devices to shard the case axis over (default: all local devices).
       min_bucket: compaction never shrinks the batch below this many cases (default: :data:`MIN_BUCKET`).
       unroll: steps per iteration of the device loop (``lax.fori_loop(unroll=...)``).
+      host_below: a batch of at most this many cases runs on ``host_devices`` (0: never; see module
+        docstring); host_devices: default the CPU devices (no-op when they are ``devices``).
       interrupt_after_chunks: for tests, raise KeyboardInterrupt after this many chunks.
     Returns:
       :class:`RolloutResult`.
@@ -213,9 +221,19 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     t_wall = time.perf_counter()
     if chunk_steps is None:
         chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
-    dev = _Devices(devices)
+    main = _Devices(devices)
+    host = None
+    if host_below:
+        hd = list(host_devices) if host_devices is not None else jax.devices("cpu")
+        if hd != main.devices:
+            host = _Devices(hd)
+    host_cap = _pad_to(host_below, host.n) if host is not None else 0
+
+    def devices_for(n: int) -> _Devices:
+        return host if (host is not None and n <= host_cap) else main
+
     B = int(np.shape(s.step)[0])
-    Bp = _pad_to(B, dev.n)
+    Bp = _pad_to(B, devices_for(B).n)
     # The whole batch lives on the host; only the current bucket (the cases still running) is on the
     # device. Compaction and checkpoints are numpy gathers and scatters (no device-side recompiles).
     host_p = jax.tree_util.tree_map(np.asarray, jax.device_get(p))
@@ -237,26 +255,28 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         host_s, host_snap = saved["state"], saved["snapshot"]
         cur_idx, k0, n_valid = saved["cur_idx"], saved["chunk"], saved["n_valid"]
     jitted = jax.jit(make_chunk(w, chunk_steps, recorder, snapshot, unroll))
-    compiled: dict[int, Any] = {}
+    compiled: dict[tuple, Any] = {}
     info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
-            "devices": [str(d) for d in dev.devices], "blocks": 1, "resumed_at_chunk": k0,
-            "transfer_s": 0.0}
-    cpu = dev.devices[0].platform == "cpu"
+            "devices": [str(d) for d in main.devices], "blocks": 1, "resumed_at_chunk": k0,
+            "transfer_s": 0.0, "host_devices": [str(d) for d in host.devices] if host is not None else [],
+            "host_chunks": 0, "chunk_run_s": []}
+    dev = devices_for(len(cur_idx))
 
     def get_fn(pb, sb, snb):
         n = int(np.shape(sb.step)[0])
-        if n not in compiled:
+        key = (n, dev is host)
+        if key not in compiled:
             t0 = time.perf_counter()
             lowered = jitted.lower(pb, sb, snb)
             fn = lowered.compile()
             info["compile_s"] += time.perf_counter() - t0
-            compiled[n] = (fn, cpu and _has_lapack(lowered))
-        return compiled[n]
+            compiled[key] = (fn, dev.cpu and _has_lapack(lowered))
+        return compiled[key]
 
     def run_chunk(pb, sb, snb):
         n = int(np.shape(sb.step)[0])
         block = max_block
-        if block is None and cpu and n > CPU_SAFE_BLOCK:
+        if block is None and dev.cpu and n > CPU_SAFE_BLOCK:
             # Lower once at full size only to learn whether LAPACK is in the program.
             fn, lapack = get_fn(pb, sb, snb)
             if not lapack:
@@ -296,9 +316,12 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     bp, bs, bsn = upload()
     records = []
     last_ckpt = time.perf_counter()
-    if min_bucket is None:
-        min_bucket = MIN_BUCKET["cpu" if cpu else "gpu"]
-    sizes = _bucket_sizes(Bp, dev.n, min_bucket)
+    def sizes_of(d: _Devices, top: int) -> list[int]:
+        return _bucket_sizes(top, d.n, min_bucket if min_bucket is not None else MIN_BUCKET["cpu" if d.cpu else "gpu"])
+
+    sizes = sizes_of(dev, Bp)
+    if host is not None and dev is main:  # below host_cap the buckets are the host's
+        sizes = [sz for sz in sizes if sz > host_cap] + sizes_of(host, host_cap)
     interrupted = False
     old_handler = None
     if ckpt is not None:  # a kill (SIGTERM) is handled like Ctrl-C: save, then stop
@@ -315,11 +338,14 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             bs, bsn, rec = run_chunk(bp, bs, bsn)
             bs, bsn = dev.fix(bs), dev.fix(bsn)
             ended = np.asarray(done(bp, bs))  # waits for the chunk
-            info["run_s"] += time.perf_counter() - t0 - (info["compile_s"] - c0)  # compile is timed apart
+            dt_chunk = time.perf_counter() - t0 - (info["compile_s"] - c0)  # compile is timed apart
+            info["run_s"] += dt_chunk
+            info["chunk_run_s"].append(round(dt_chunk, 4))
             k += 1
             info["chunks"] += 1
             info["steps_computed"] += int(np.shape(bs.step)[0]) * chunk_steps
             info["batch_sizes"].append(int(np.shape(bs.step)[0]))
+            info["host_chunks"] += int(dev is host)
             if rec is not None and k * chunk_steps + int(start_step[0]) > recorder.from_step:
                 if recorder.cases is not None:
                     rec = _take(rec, np.asarray(recorder.cases))
@@ -338,14 +364,16 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 raise KeyboardInterrupt
             if stop_when_done and n_active == 0:
                 break
-            if compact and n_active <= np.shape(bs.step)[0] // 2:
+            n_now = int(np.shape(bs.step)[0])
+            if compact and (n_active <= n_now // 2 or (dev is main and n_active <= host_cap)):
                 target = min(sz for sz in sizes if sz >= max(n_active, 1))
-                if target < np.shape(bs.step)[0]:
+                if target < n_now:
                     scatter_back()
                     active = cur_idx[:n_valid][~ended[:n_valid]]
                     filler = cur_idx[:n_valid][ended[:n_valid]][:1]
                     cur_idx = np.concatenate([active, np.repeat(filler, target - len(active))])
                     n_valid = len(active)
+                    dev = devices_for(target)
                     bp, bs, bsn = upload()
             if ckpt is not None and time.perf_counter() - last_ckpt >= checkpoint_s and k < n_chunks:
                 scatter_back()

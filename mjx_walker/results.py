@@ -138,6 +138,8 @@ def build(sw, st, cases, final, info: dict, fp: str):
         "steps_computed": steps_c, "steps_per_s": steps_c / run_s if run_s > 0 else np.nan,
         "case_s_decided_per_wall_s": decided / float(info.get("rollout_wall_s", np.nan)),
         "batch_sizes": json.dumps(sorted(set(info.get("batch_sizes", [])), reverse=True)),
+        "batch_per_chunk": json.dumps(info.get("batch_sizes", [])), "chunk_run_s": json.dumps(info.get("chunk_run_s", [])),
+        "host_below": int(spec.engine.host_below), "host_chunks": int(info.get("host_chunks", 0)),
         "resumed_at_chunk": int(info.get("resumed_at_chunk", 0)), "transfer_s": float(info.get("transfer_s", 0.0)),
         "accept_on_orbit": int(spec.engine.accept_on_orbit), "steps_decided": int(info.get("steps_decided", 0)),
         "peak_device_bytes": float(info["peak_bytes"]) if info.get("peak_bytes") is not None else np.nan,

@@ -69,8 +69,9 @@ def _hc_sample(w, p, s):
 
 
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
-        progress=None) -> Steady:
-    """Steady states of every (config, mode) pair, config-major, in one batched rollout."""
+        progress=None, host_below: int = 0) -> Steady:
+    """Steady states of every (config, mode) pair, config-major, in one batched rollout
+    (``host_below``: see :func:`mjx_walker.engine.rollout`)."""
     dt = w.dt
     settle = steps_of("steady.settle_s", spec.settle_s, dt)
     total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
@@ -84,7 +85,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     p = engine.batch(plist)
     s = engine.init_batch(w, p)
     res = engine.rollout(w, p, s, total, recorder=engine.Recorder(every, _hc_sample),
-                         snapshot=True, progress=progress)
+                         snapshot=True, progress=progress, host_below=host_below)
     rec = res.records
     n = len(plist)
     strides = np.full((n, MAX_STRIDES), np.nan)

@@ -107,6 +107,9 @@ class EngineSpec:
     unroll: int = integer(1, 64, "", "steps per iteration of the device loop", default=1)
     accept_on_orbit: bool = flag("end a survivor early once it is back on the unperturbed gait ([acceptance])",
                                  default=False)
+    host_below: int = integer(0, 1_000_000, "cases", "on an accelerator, step a batch of at most this many cases "
+                              "(the steady states; the sweep's tail after compaction) on the host's CPU cores "
+                              "instead (0: never)", default=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -453,7 +456,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "
             f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
         bar = progress.Bar("steady", enabled=progress_bar)
-        st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar)
+        st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
+                            host_below=sw.spec.engine.host_below)
         bar.close()
         results.save_steady(out / "steady.npz", st, sw, fp)
     bad = [(i, n) for i, n in enumerate(st.converged) if not n]
@@ -472,7 +476,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=sw.spec.engine.compact,
                              progress=bar, checkpoint=out / "checkpoint.npz", checkpoint_s=sw.spec.engine.checkpoint_s,
                              resume=resume, fingerprint=fp, interrupt_after_chunks=interrupt_after_chunks,
-                             unroll=sw.spec.engine.unroll)
+                             unroll=sw.spec.engine.unroll, host_below=sw.spec.engine.host_below)
     finally:
         bar.close()
     info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,

@@ -164,8 +164,14 @@ _SHARDED = textwrap.dedent("""
                       for f in forces])
     s = engine.init_batch(w, p)
     res = engine.rollout(w, p, s, 2000, chunk_steps=200, compact=True, min_bucket=2)
+    extra = {}
+    if len(jax.local_devices()) == 2:  # the tail handed to another device set (as a GPU hands it to the host)
+        h = engine.rollout(w, p, s, 2000, chunk_steps=200, compact=True, min_bucket=2, host_below=4,
+                           host_devices=jax.local_devices()[1:])
+        extra = dict(h_outcome=h.state.outcome, h_qpos=h.state.qpos, h_step=h.state.step,
+                     h_chunks=h.info["host_chunks"], h_sizes=np.asarray(h.info["batch_sizes"]))
     np.savez(sys.argv[3], outcome=res.state.outcome, qpos=res.state.qpos, step=res.state.step,
-             devices=len(res.info["devices"]))
+             devices=len(res.info["devices"]), **extra)
 """)
 
 
@@ -186,3 +192,10 @@ def test_two_forced_cpu_devices_equal_one(tmp_path):
     np.testing.assert_array_equal(out[1]["step"], out[2]["step"])
     np.testing.assert_allclose(out[1]["qpos"], out[2]["qpos"], rtol=0, atol=1e-9)
     assert set(out[1]["outcome"].tolist()) >= {Outcome.WALKING, Outcome.FELL}
+    # host_below: once the 2 falls leave 3 running cases (<= 4), the rest run on the other device set,
+    # with the same states as without the hand-over
+    h = out[2]
+    assert int(h["h_chunks"]) > 0 and h["h_sizes"][0] == 6 and h["h_sizes"][-1] == 4, h["h_sizes"]
+    np.testing.assert_array_equal(h["h_outcome"], out[1]["outcome"])
+    np.testing.assert_array_equal(h["h_step"], out[1]["step"])
+    np.testing.assert_allclose(h["h_qpos"], out[1]["qpos"], rtol=0, atol=1e-9)
