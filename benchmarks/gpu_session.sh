@@ -40,6 +40,7 @@ for stage in "$@"; do
               --sweep-set sim.contact_damping=implicit --sweep-out $W/fig5_fast_warm --out $W/bench_fast_warm.json --quiet ;;
     base) mj bench --batches 1 16384 65536 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-out $W/fig5_accept --out $W/bench_base.json --quiet ;;
+    bisect) mj sweep fig5_bisect --out $W/fig5_bisect --quiet ;;
     kernels) run python3 benchmarks/step_kernels.py --batch 1024 --out $W/kernels_default.json
              run python3 benchmarks/step_kernels.py --batch 1024 --set sim.dt_s=0.001 --set sim.contact_damping=implicit \
                --out $W/kernels_implicit.json ;;

@@ -44,8 +44,9 @@ from .config import ConfigError
 from .state import NO_STEP, Outcome, TALLY_CONTACTS
 
 OUTCOME_MEANINGS = "survived fell unstable stalled"
-BOUNDARY_COLUMNS = ("config", "mode", "timing_pct", "lower_N", "upper_N", "lower_contiguous", "upper_contiguous",
-                    "lower_bracketed", "upper_bracketed", "n_unstable", "n_stalled", "baseline_ok")
+BOUNDARY_COLUMNS = ("config", "mode", "timing_pct", "lower_N", "upper_N", "lower_fail_N", "upper_fail_N",
+                    "lower_contiguous", "upper_contiguous", "lower_bracketed", "upper_bracketed", "n_unstable",
+                    "n_stalled", "baseline_ok")
 
 
 def _xr():
@@ -214,7 +215,7 @@ def _limit(mags: np.ndarray, outcome: np.ndarray, sign: int) -> dict:
     order = np.argsort(np.abs(mags[side]))
     m, o = mags[side][order], outcome[side][order]
     if m.size == 0:
-        return {"limit": np.nan, "contiguous": True, "bracketed": False}
+        return {"limit": np.nan, "fail": np.nan, "contiguous": True, "bracketed": False}
     limit = 0.0
     broke = None
     for i, (mi, oi) in enumerate(zip(m, o)):
@@ -225,17 +226,22 @@ def _limit(mags: np.ndarray, outcome: np.ndarray, sign: int) -> dict:
             break
     contiguous = broke is None or not np.any(o[broke:] == Outcome.WALKING)
     bracketed = broke is not None and o[-1] in (Outcome.FELL, Outcome.STALLED)
-    return {"limit": limit, "contiguous": bool(contiguous), "bracketed": bool(bracketed)}
+    return {"limit": limit, "fail": float(m[broke]) if broke is not None else np.nan,
+            "contiguous": bool(contiguous), "bracketed": bool(bracketed)}
 
 
 def boundaries(ds) -> list[dict]:
     """Per (config, axes, mode, timing): ``lower_N`` / ``upper_N``, the largest backward / forward push
-    survived, contiguous with zero (0 if even the smallest failed). ``*_contiguous``: no larger push of
-    that direction survived after the first failure. ``*_bracketed``: the largest push tried failed (fell
-    or stalled), so the limit lies inside the grid. An unstable case ends the contiguous run (it is no
-    survival) and is counted in ``n_unstable``. ``baseline_ok`` 0: the unpushed walker itself failed."""
-    mags = np.asarray(ds["magnitude_N"].values, float)
-    other = [d for d in ds["outcome"].dims if d != "magnitude_N"]
+    survived, contiguous with zero (0 if even the smallest failed); ``lower_fail_N`` / ``upper_fail_N``,
+    the next larger push tried, which did not survive (NaN: none did), so the limit lies between the two.
+    With the boundary search (``method = "bisect"``) the pushes it tried count beside the grid's.
+    ``*_contiguous``: no larger push of that direction survived after the first failure. ``*_bracketed``:
+    the largest push tried failed (fell or stalled), so the limit lies inside the grid. An unstable case
+    ends the contiguous run (it is no survival) and is counted in ``n_unstable`` (grid cases).
+    ``baseline_ok`` 0: the unpushed walker itself failed."""
+    from .boundary import key_dims, tried
+
+    other = key_dims(ds)
     oc = ds["outcome"].transpose(*other, "magnitude_N").values
     ok = ds["baseline_ok"].transpose(*other, "magnitude_N").values
     rows = []
@@ -243,8 +249,9 @@ def boundaries(ds) -> list[dict]:
         o = oc[idx]
         row = {d: ds[d].values[i].item() if hasattr(ds[d].values[i], "item") else ds[d].values[i]
                for d, i in zip(other, idx)}
-        lo, up = _limit(mags, o, -1), _limit(mags, o, +1)
-        row.update(lower_N=lo["limit"], upper_N=up["limit"], lower_contiguous=lo["contiguous"],
+        lo, up = _limit(*tried(ds, idx, -1), -1), _limit(*tried(ds, idx, +1), +1)
+        row.update(lower_N=lo["limit"], upper_N=up["limit"], lower_fail_N=lo["fail"], upper_fail_N=up["fail"],
+                   lower_contiguous=lo["contiguous"],
                    upper_contiguous=up["contiguous"], lower_bracketed=lo["bracketed"], upper_bracketed=up["bracketed"],
                    n_unstable=int(np.sum(o == Outcome.UNSTABLE)), n_stalled=int(np.sum(o == Outcome.STALLED)),
                    baseline_ok=bool(np.all(ok[idx])))

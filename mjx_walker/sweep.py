@@ -32,7 +32,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from . import __version__, body, config as config_mod, engine, outputs, progress, schema, steady as steady_mod, walker
+from . import __version__, body, boundary, config as config_mod, engine, outputs, progress, schema, steady as steady_mod, walker
 from .config import RESET_MODES, ConfigError, WalkerConfig, steps_of
 from .schema import choice, flag, grid, integer, mapping, names, number, table, tables, text, texts
 
@@ -136,12 +136,14 @@ class SweepSpec:
     duration_s: float = number(0, 10, "s", "push duration (paper: 0.1 s)", lo_open=True, default=0.1)
     horizon_s: float = number(0, 3600, "s", "a case survives if it walks this long after the push begins",
                               lo_open=True, default=30.0)
-    method: str = choice(("grid",), "every case of the grid", default="grid")
+    method: str = choice(("grid", "bisect"), "grid: every case of the grid; bisect: the grid, then each limit "
+                         "refined by multisection ([bisect])", default="grid")
     title: str = text("free text shown in figures", default="")
     steady: steady_mod.SteadySpec = table(default=steady_mod.SteadySpec())
     recovery: RecoverySpec = table(default=RecoverySpec())
     engine: EngineSpec = table(default=EngineSpec())
     acceptance: AcceptanceSpec = table(default=AcceptanceSpec())
+    bisect: boundary.BisectSpec = table(default=boundary.BisectSpec())
     overrides: dict = mapping("walker config values for every case, e.g. \"outcome.stall_window_s\" = 2.0",
                               default={})
     axis: tuple[AxisSpec, ...] = tables("extra parameter axes", max_len=8, default=())
@@ -470,19 +472,32 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
     steps = int(cases.onset_steps.max()) + cases.horizon_steps
     chunk = max(1, steps_of("engine.chunk_s", sw.spec.engine.chunk_s, sw.dt))
-    bar = progress.Bar("sweep", enabled=progress_bar)
-    t_run = time.perf_counter()
-    try:
-        res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=sw.spec.engine.compact,
-                             progress=bar, checkpoint=out / "checkpoint.npz", checkpoint_s=sw.spec.engine.checkpoint_s,
-                             resume=resume, fingerprint=fp, interrupt_after_chunks=interrupt_after_chunks,
-                             unroll=sw.spec.engine.unroll, host_below=sw.spec.engine.host_below)
-    finally:
-        bar.close()
-    info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
-                steady_wall_s=st.wall_s, peak_bytes=engine.peak_device_bytes())
-    ds = results.build(sw, st, cases, res.state, info, fp)
+    grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
+    ds = None
+    if resume and grid_file.is_file():
+        ds = results.open_results(grid_file)
+        if ds.attrs.get("fingerprint") != fp:
+            ds = None
+    if ds is None:
+        bar = progress.Bar("sweep", enabled=progress_bar)
+        t_run = time.perf_counter()
+        try:
+            res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=sw.spec.engine.compact,
+                                 progress=bar, checkpoint=out / "checkpoint.npz",
+                                 checkpoint_s=sw.spec.engine.checkpoint_s, resume=resume, fingerprint=fp,
+                                 interrupt_after_chunks=interrupt_after_chunks, unroll=sw.spec.engine.unroll,
+                                 host_below=sw.spec.engine.host_below)
+        finally:
+            bar.close()
+        info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
+                    steady_wall_s=st.wall_s, peak_bytes=engine.peak_device_bytes())
+        ds = results.build(sw, st, cases, res.state, info, fp)
+        if sw.spec.method == "bisect":
+            results.save(ds, grid_file)
+    if sw.spec.method == "bisect":
+        ds = boundary.run(sw, cases, ds, w, out, fp, chunk, resume, progress_bar, log)
     results.save(ds, res_file)
+    grid_file.unlink(missing_ok=True)
     results.write_derived(ds, out)
     (out / "checkpoint.npz").unlink(missing_ok=True)
     return ds
