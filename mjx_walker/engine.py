@@ -9,7 +9,8 @@ chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap
 - record: a :class:`Recorder` says what to sample every ``every`` steps (``None``: nothing, the sweeps'
   summaries live in the state's tally);
 - snapshot: keep each case's state at its latest right heel contact (the steady state later runs
-  start from);
+  start from), or with ``snapshot=(0, k, ...)`` one state per lag: the latest state k steps after a
+  right heel contact (the reference the early acceptance compares a pushed case with);
 - compact (``compact=True``): gather the cases still running into a smaller batch (sizes halve, so at
   most log2(B) shapes are compiled) so ended cases cost nothing further;
 - hand small batches to the host (``host_below=N``): a batch of at most N cases (from the start, or
@@ -81,21 +82,26 @@ def full_sample(w: walker.Walker, p: WalkerParams, s: State) -> dict:
     return dict(lean_sample(w, p, s), qvel=s.qvel, act=s.act, points=walker.stick_points(w, p, s.qpos))
 
 
-def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, snapshot: bool = False,
+def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, snapshot=False,
                unroll: int = 1):
     """``(p, s, snap) -> (s, snap, records)`` for a batch: ``chunk_steps`` steps of every case.
 
     Records have shape (batch, chunk_steps / every, ...). ``snap`` is updated to the state just after
-    every right heel contact when ``snapshot`` (else passed through, may be None).
+    every right heel contact when ``snapshot`` is True; with a tuple of lags it is a tuple of states, the
+    k-th updated ``lags[k]`` steps after every right heel contact (else passed through, may be None).
     """
     if recorder is not None and chunk_steps % recorder.every:
         raise ValueError(f"chunk of {chunk_steps} steps is not a multiple of the record interval {recorder.every}")
 
+    lags = snapshot_lags(snapshot)
+
     def one(p, s, snap):
         s = step_fn(w, p, s)
-        if snapshot:
-            hc = s.last_hc[0] == s.step - 1
-            snap = jax.tree_util.tree_map(lambda a, b: jnp.where(hc, a, b), s, snap)
+        if lags:
+            since = s.step - 1 - s.last_hc[0]  # steps since the latest right heel contact
+            new = tuple(jax.tree_util.tree_map(lambda a, b: jnp.where(since == lag, a, b), s, sn)
+                        for lag, sn in zip(lags, snap if isinstance(snapshot, tuple) else (snap,)))
+            snap = new if isinstance(snapshot, tuple) else new[0]
         return s, snap
 
     vone = jax.vmap(one)
@@ -113,6 +119,15 @@ def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = N
         return s, snap, jax.tree_util.tree_map(lambda r: jnp.swapaxes(r, 0, 1), rec)
 
     return chunk
+
+
+def snapshot_lags(snapshot) -> tuple[int, ...]:
+    """The lags (steps after a right heel contact) of a ``snapshot`` argument: True is (0,)."""
+    if isinstance(snapshot, tuple):
+        if not snapshot or any(int(k) != k or k < 0 for k in snapshot):
+            raise ValueError(f"snapshot lags {snapshot}: non-negative whole steps")
+        return tuple(int(k) for k in snapshot)
+    return (0,) if snapshot else ()
 
 
 @dataclasses.dataclass
@@ -188,7 +203,7 @@ def _has_lapack(lowered) -> bool:
 
 
 def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int | None = None,
-            recorder: Recorder | None = None, snapshot: bool = False, compact: bool = False,
+            recorder: Recorder | None = None, snapshot=False, compact: bool = False,
             progress=None, checkpoint: str | Path | None = None, checkpoint_s: float = 30.0,
             resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
             stop_when_done: bool = True, interrupt_after_chunks: int | None = None,
@@ -201,7 +216,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
       steps: steps to run at most (rounded up to whole chunks; cases stop at their own ``stop_step``).
       chunk_steps: steps per jitted call (None: about 1 s of simulated time, dividing ``steps`` into whole
         chunks of whole record intervals; see :func:`chunking`).
-      recorder: what to sample (None: nothing); snapshot: keep the latest right-heel-contact state.
+      recorder: what to sample (None: nothing); snapshot: keep the latest right-heel-contact state
+        (True), or a tuple of states, the latest ``lag`` steps after one, per lag (a tuple of ints).
       compact: shrink the batch to the cases still running between chunks (not with a recorder).
       progress: ``callable(info_dict)`` after every chunk (see :class:`mjx_walker.progress.Bar`).
       checkpoint: file to save the batch to (and to resume from with ``resume``); ``fingerprint``
@@ -241,7 +257,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     if Bp != B:  # pad with copies of the last case (their results are dropped)
         pad = np.concatenate([np.arange(B), np.full(Bp - B, B - 1)])
         host_p, host_s = _take(host_p, pad), _take(host_s, pad)
-    host_snap = jax.tree_util.tree_map(lambda x: np.array(x, copy=True), host_s) if snapshot else None
+    copy_s = lambda: jax.tree_util.tree_map(lambda x: np.array(x, copy=True), host_s)
+    host_snap = (tuple(copy_s() for _ in snapshot) if isinstance(snapshot, tuple) else copy_s()) if snapshot else None
     n_chunks = int(math.ceil(steps / chunk_steps))
     start_step = np.asarray(host_s.step).astype(np.int64)
     stop_step = np.minimum(np.asarray(host_p.stop_step).astype(np.int64), start_step + n_chunks * chunk_steps)
@@ -251,7 +268,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     k0 = 0
     ckpt = Path(checkpoint) if checkpoint is not None else None
     if resume and ckpt is not None and ckpt.is_file():
-        saved = _load_checkpoint(ckpt, fingerprint, host_s, snapshot)
+        saved = _load_checkpoint(ckpt, fingerprint, host_s, host_snap)
         host_s, host_snap = saved["state"], saved["snapshot"]
         cur_idx, k0, n_valid = saved["cur_idx"], saved["chunk"], saved["n_valid"]
     jitted = jax.jit(make_chunk(w, chunk_steps, recorder, snapshot, unroll))
@@ -392,6 +409,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         _save_checkpoint(ckpt, fingerprint, host_s, host_snap, cur_idx, n_valid, k)
         raise _interrupt_error(ckpt, k, n_chunks)
     scatter_back()
+    if ckpt is not None:  # the finished batch too: whatever fails after the rollout, --resume re-simulates nothing
+        _save_checkpoint(ckpt, fingerprint, host_s, host_snap, cur_idx, n_valid, n_chunks)
     info["wall_s"] = time.perf_counter() - t_wall
     info["steps_decided"] = int(need[:B].sum())
     state = _take(host_s, np.arange(B))
@@ -425,7 +444,7 @@ def _save_checkpoint(path: Path, fingerprint: str, s, snap, cur_idx, n_valid: in
     atomic_write(path, write)
 
 
-def _load_checkpoint(path: Path, fingerprint: str, template, snapshot: bool) -> dict:
+def _load_checkpoint(path: Path, fingerprint: str, template, snap_template) -> dict:
     from .config import ConfigError
 
     try:
@@ -433,8 +452,10 @@ def _load_checkpoint(path: Path, fingerprint: str, template, snapshot: bool) -> 
         fp = str(z["fingerprint"])
         leaves, treedef = jax.tree_util.tree_flatten(template)
         state = jax.tree_util.tree_unflatten(treedef, [np.array(z[f"s{i}"]) for i in range(len(leaves))])
-        snap = (jax.tree_util.tree_unflatten(treedef, [np.array(z[f"n{i}"]) for i in range(len(leaves))])
-                if snapshot else None)
+        snap = None
+        if snap_template is not None:
+            n_leaves, n_def = jax.tree_util.tree_flatten(snap_template)
+            snap = jax.tree_util.tree_unflatten(n_def, [np.array(z[f"n{i}"]) for i in range(len(n_leaves))])
         out = {"state": state, "snapshot": snap, "cur_idx": np.asarray(z["cur_idx"]), "chunk": int(z["chunk"]),
                "n_valid": int(z["n_valid"])}
     except (OSError, KeyError, ValueError) as exc:

@@ -150,8 +150,24 @@ def build(sw, st, cases, final, info: dict, fp: str):
     return ds
 
 
+def _nc3_safe(attrs: dict) -> dict:
+    """netCDF3 stores 32-bit integers only: a count beyond them (case-steps of a large sweep) is kept as a
+    float64, exact up to 2^53, rather than failing the write of a finished run."""
+    out = {}
+    for k, v in attrs.items():
+        if isinstance(v, (bool, np.bool_)):
+            out[k] = int(v)
+        elif isinstance(v, (int, np.integer)) and not -2**31 <= int(v) < 2**31:
+            out[k] = float(v)
+        else:
+            out[k] = v
+    return out
+
+
 def save(ds, path: str | Path) -> None:
     """Write a Dataset as netCDF (scipy backend, no extra dependency), atomically."""
+    ds = ds.copy()
+    ds.attrs = _nc3_safe(ds.attrs)
     atomic_write(Path(path), lambda tmp: ds.to_netcdf(tmp, engine="scipy"))
 
 
@@ -179,12 +195,13 @@ def save_steady(path: Path, st, sw, fp: str) -> None:
     from .state import to_arrays
 
     arrays = {"state." + k: np.asarray(v) for k, v in to_arrays(st.state).items()}
+    arrays.update({"orbit." + k: np.asarray(v) for k, v in to_arrays(st.orbit_state).items()})
     arrays.update({k: np.asarray(getattr(st, k)) for k in STEADY_FIELDS})
 
     def write(tmp):
         with open(tmp, "wb") as fh:
             np.savez(fh, fingerprint=np.asarray(fp), wall_s=np.asarray(st.wall_s), modes=np.asarray(list(sw.spec.modes)),
-                     **arrays)
+                     orbit_lag=np.asarray(st.orbit_lag), **arrays)
     atomic_write(path, write)
 
 
@@ -198,7 +215,9 @@ def load_steady(path: Path, fp: str):
         if str(z["fingerprint"]) != fp:
             return None
         state = from_arrays({k[len("state."):]: v for k, v in z.items() if k.startswith("state.")})
-        return steady_mod.Steady(state=state, wall_s=float(z["wall_s"]), info={},
+        orbit = from_arrays({k[len("orbit."):]: v for k, v in z.items() if k.startswith("orbit.")})
+        return steady_mod.Steady(state=state, wall_s=float(z["wall_s"]), info={}, orbit_state=orbit,
+                                 orbit_lag=int(z["orbit_lag"]),
                                  **{k: z[k].astype(bool) if k in ("converged", "walking") else z[k]
                                     for k in STEADY_FIELDS})
     except (OSError, KeyError, ValueError, ConfigError):

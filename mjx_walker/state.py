@@ -82,8 +82,9 @@ class WalkerParams(_Replace):
       min_hip_height (m), max_hat_pitch (rad), max_abs_qvel: () outcome rules.
       stall_window: () int32 steps (0: off); stall_min_progress: () m.
       stop_step: () int32 step at which the case ends (survived if still walking).
-      orbit_q (nq,), orbit_v (nv,), orbit_phi (2,): the unperturbed gait's state just after a right heel
-        contact (early acceptance: a pushed case back on this orbit ends as survived; x is ignored);
+      orbit_q (nq,), orbit_v (nv,), orbit_phi (2,): the unperturbed gait's state ``orbit_lag`` steps after
+        a right heel contact (early acceptance: a pushed case back on this orbit ends as survived; x is
+        ignored); orbit_lag: () int32 those steps (0: just after the heel contact);
       orbit_scale: (3,) error scales for positions (m, rad), velocities (m/s, rad/s), phases (rad);
       orbit_strides: () int32 consecutive right heel contacts within scale needed (0: no early acceptance).
       reset_mode: () int32, 0 none, 1 contact, 2 off, 3 both; reset_start: () int32 step it is switched on.
@@ -135,6 +136,7 @@ class WalkerParams(_Replace):
     orbit_phi: Any
     orbit_scale: Any
     orbit_strides: Any
+    orbit_lag: Any
     reset_mode: Any
     reset_start: Any
     push_force: Any

@@ -45,6 +45,8 @@ class Steady:
 
     Attributes:
       state: the State at the last right heel contact (step = its absolute step).
+      orbit_state: the State ``orbit_lag`` steps after the latest right heel contact (the reference of
+        early acceptance; ``state`` itself for lag 0).
       cycle_s: (n,) mean right-HC-to-HC duration of the last ``strides`` strides (s).
       change_pct: (n,) largest change between consecutive strides among them (% of cycle_s).
       strides_s: (n, MAX_STRIDES) stride durations since the switch, in order (NaN padded).
@@ -62,6 +64,8 @@ class Steady:
     hc_step: np.ndarray
     wall_s: float
     info: dict
+    orbit_state: object = None
+    orbit_lag: int = 0
 
 
 def _hc_sample(w, p, s):
@@ -69,9 +73,10 @@ def _hc_sample(w, p, s):
 
 
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
-        progress=None, host_below: int = 0) -> Steady:
+        progress=None, host_below: int = 0, orbit_lag: int = 0) -> Steady:
     """Steady states of every (config, mode) pair, config-major, in one batched rollout
-    (``host_below``: see :func:`mjx_walker.engine.rollout`)."""
+    (``host_below``: see :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag`` steps after
+    the latest right heel contact."""
     dt = w.dt
     settle = steps_of("steady.settle_s", spec.settle_s, dt)
     total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
@@ -85,7 +90,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     p = engine.batch(plist)
     s = engine.init_batch(w, p)
     res = engine.rollout(w, p, s, total, recorder=engine.Recorder(every, _hc_sample),
-                         snapshot=True, progress=progress, host_below=host_below)
+                         snapshot=(0, int(orbit_lag)), progress=progress, host_below=host_below)
     rec = res.records
     n = len(plist)
     strides = np.full((n, MAX_STRIDES), np.nan)
@@ -103,13 +108,19 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     outcome = np.asarray(res.state.outcome)
     walking = outcome == Outcome.WALKING
     converged = walking & np.isfinite(change) & (change <= spec.tolerance_pct)
-    snap = res.snapshot
+    snap, orbit = res.snapshot
+    if orbit_lag == 0:
+        orbit = snap
     hc_step = np.asarray(snap.last_hc)[:, 0]
     if np.any(walking & (np.asarray(snap.step) < settle)):
         raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "
                           "steady.after_switch_s")
+    if np.any(walking & (np.asarray(orbit.step) < settle)):
+        raise ConfigError(f"steady: no state {orbit_lag * dt:g} s after a right heel contact since the switch in "
+                          "some case; lengthen steady.after_switch_s or shorten acceptance.after_contact_s")
     return Steady(state=snap, cycle_s=cycle, change_pct=change, strides_s=strides, converged=converged,
-                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=res.info["wall_s"], info=res.info)
+                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=res.info["wall_s"], info=res.info,
+                  orbit_state=orbit, orbit_lag=int(orbit_lag))
 
 
 def take(steady: Steady, idx) -> object:

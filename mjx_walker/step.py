@@ -100,9 +100,11 @@ def _tally(w: walker.Walker, p: WalkerParams, s: State, d, hc_right):
                      hc_after=hc_after, n_hc_after=t.n_hc_after + count, hc_recent=recent)
 
 
-def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, hc_right):
-    """(on_orbit count, accepted): at each right heel contact after the push, is the state within
-    ``orbit_scale`` of the unperturbed gait's state at its heel contact (all of qpos but x, qvel, phases)?"""
+def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, last_hc_right):
+    """(on_orbit count, accepted): ``orbit_lag`` steps after each right heel contact after the push, is
+    the state within ``orbit_scale`` of the unperturbed gait's state as long after its heel contact (all of
+    qpos but x, qvel, phases)? Away from the impact (lag > 0) the comparison does not depend on the step
+    at which a heel contact happens to be detected."""
     if not w.index.has_root:
         return s.on_orbit, s.accepted
     after = s.step >= push.start(p, s) + p.push_steps
@@ -110,7 +112,7 @@ def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, hc_righ
     dv = jnp.abs(qvel - p.orbit_v).max() / p.orbit_scale[1]
     dphi = jnp.abs(oscillators.wrap(phi - p.orbit_phi)).max() / p.orbit_scale[2]
     near = jnp.maximum(jnp.maximum(dq, dv), dphi) <= 1.0
-    check = hc_right & after & (p.orbit_strides > 0)
+    check = (s.step - last_hc_right == p.orbit_lag) & after & (p.orbit_strides > 0)
     count = jnp.where(check, jnp.where(near, s.on_orbit + 1, 0), s.on_orbit).astype(s.on_orbit.dtype)
     return count, s.accepted | (check & (count >= p.orbit_strides))
 
@@ -141,14 +143,15 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
 
     n = s.step + 1
     code, stall_x = outcome.check(w, p, n, d.qpos, d.qvel, s.stall_x)
-    on_orbit, accepted = _orbit(w, p, s, d.qpos, d.qvel, phi, hc[0])
+    last_hc = jnp.where(hc, s.step, s.last_hc)
+    on_orbit, accepted = _orbit(w, p, s, d.qpos, d.qvel, phi, last_hc[0])
     new = State(
         qpos=d.qpos, qvel=d.qvel, step=n, phi=phi, phi_hat=phi_hat, in_contact=in_contact, touching=touching,
         anchor=anchor, outcome=code, outcome_step=jnp.where(code != Outcome.WALKING, n, -1).astype(jnp.int32),
         stall_x=stall_x, n_touchdown=s.n_touchdown + touchdown, n_liftoff=s.n_liftoff + liftoff,
         last_touchdown=jnp.where(touchdown, s.step, s.last_touchdown),
         last_liftoff=jnp.where(liftoff, s.step, s.last_liftoff),
-        n_hc=s.n_hc + hc, last_hc=jnp.where(hc, s.step, s.last_hc),
+        n_hc=s.n_hc + hc, last_hc=last_hc,
         grf=grf.astype(s.grf.dtype), act=act.astype(s.act.dtype), push_at=push.arm(p, s, hc[0]),
         on_orbit=on_orbit, accepted=accepted & (code == Outcome.WALKING),
         tally=_tally(w, p, s, d, hc[0]), history=history,

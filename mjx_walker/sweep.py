@@ -114,15 +114,20 @@ class EngineSpec:
 
 @dataclasses.dataclass(frozen=True)
 class AcceptanceSpec:
-    """Early acceptance (``engine.accept_on_orbit``): at a right heel contact after the push, a case whose
-    state is within these of the unperturbed gait's heel-contact state, for ``strides`` heel contacts in
-    a row, is accepted as survived without walking out the horizon."""
+    """Early acceptance (``engine.accept_on_orbit``): ``after_contact_s`` after each right heel contact
+    after the push, a case whose state is within these of the unperturbed gait's state as long after its
+    own heel contact, for ``strides`` strides in a row, is accepted as survived without walking out the
+    horizon."""
 
     strides: int = integer(1, 100, "", "consecutive right heel contacts on the orbit", default=3)
     position: float = number(0, 1, "m or rad", "largest |q - q_orbit| (all of qpos but x)", lo_open=True,
                              default=0.01)
     velocity: float = number(0, 10, "m/s or rad/s", "largest |qdot - qdot_orbit|", lo_open=True, default=0.1)
     phase: float = number(0, 3.2, "rad", "largest phase difference", lo_open=True, default=0.01)
+    after_contact_s: float = number(0, 0.5, "s", "the states are compared this long after each right heel "
+                                    "contact (0: just after it). At the impact one step more or less before the "
+                                    "contact is detected changes joint velocities by about 2 rad/s (seen at "
+                                    "dt 1 ms in the off and both modes)", default=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,6 +306,7 @@ def load(path: str | Path | None = None, overrides=(), text_: str | None = None)
     dt = variants[0].sim.dt_s
     steps_of("horizon_s", spec.horizon_s, dt, allow_zero=False)
     steps_of("duration_s", spec.duration_s, dt, allow_zero=False)
+    steps_of("acceptance.after_contact_s", spec.acceptance.after_contact_s, dt)
     for a in push_axes:
         for i, v in enumerate(a.values):
             if v <= 0:
@@ -358,6 +364,13 @@ class Cases:
     horizon_steps: int
 
 
+def orbit_lag_steps(sw: Sweep) -> int:
+    """Steps after a right heel contact at which early acceptance compares states (0 without it)."""
+    if not sw.spec.engine.accept_on_orbit:
+        return 0
+    return steps_of("acceptance.after_contact_s", sw.spec.acceptance.after_contact_s, sw.dt)
+
+
 def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
     """Every grid case plus one control per (variant, mode), each from its (variant, mode) steady state."""
     spec, dt = sw.spec, sw.dt
@@ -368,7 +381,9 @@ def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
     acc = spec.acceptance
     orbit_strides = np.int32(acc.strides if spec.engine.accept_on_orbit else 0)
     orbit_scale = np.asarray([acc.position, acc.velocity, acc.phase], base[0].push_force.dtype)
-    snap_q, snap_v, snap_phi = (np.asarray(x) for x in (st.state.qpos, st.state.qvel, st.state.phi))
+    orb = st.orbit_state
+    snap_q, snap_v, snap_phi = (np.asarray(x) for x in (orb.qpos, orb.qvel, orb.phi))
+    orbit_lag = np.int32(st.orbit_lag)
     n_var = len(sw.variants)
     T = st.cycle_s.reshape(n_var, n_modes).copy()
     # A (variant, mode) without a measured cycle (it fell, or too few strides) times its pushes by the
@@ -395,7 +410,7 @@ def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
             push_steps=np.int32(nsteps), stop_step=np.int32(start + horizon),
             orbit_q=snap_q[row].astype(base[v].orbit_q.dtype), orbit_v=snap_v[row].astype(base[v].orbit_v.dtype),
             orbit_phi=snap_phi[row].astype(base[v].orbit_phi.dtype), orbit_scale=orbit_scale,
-            orbit_strides=orbit_strides))
+            orbit_strides=orbit_strides, orbit_lag=orbit_lag))
         steady_row.append(v * n_modes + m)
         onsets.append(onset[v, m, ti])
         pushes.append(nsteps)
@@ -459,7 +474,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
         bar = progress.Bar("steady", enabled=progress_bar)
         st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
-                            host_below=sw.spec.engine.host_below)
+                            host_below=sw.spec.engine.host_below, orbit_lag=orbit_lag_steps(sw))
         bar.close()
         results.save_steady(out / "steady.npz", st, sw, fp)
     bad = [(i, n) for i, n in enumerate(st.converged) if not n]

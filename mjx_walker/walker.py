@@ -126,7 +126,7 @@ def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: fl
         stop_step=i(NEVER if stop_s is None else steps_of("stop", stop_s, dt)),
         orbit_q=xp.zeros(len(body.ROOT_JOINTS) + len(body.LEG_JOINTS), dtype),  # nq of the free walker
         orbit_v=xp.zeros(len(body.ROOT_JOINTS) + len(body.LEG_JOINTS), dtype), orbit_phi=xp.zeros(2, dtype),
-        orbit_scale=f([0.01, 0.1, 0.01]), orbit_strides=i(0),
+        orbit_scale=f([0.01, 0.1, 0.01]), orbit_strides=i(0), orbit_lag=i(0),
         reset_mode=i(reset_mode_code(reset)), reset_start=i(steps_of("reset start", reset_start_s, dt)),
         push_force=f(pu.force_N), push_start=i(steps_of("push.onset_s", pu.onset_s, dt)),
         push_steps=i(steps_of("push.duration_s", pu.duration_s, dt)), push_trigger=i(-1), push_delay=i(0),

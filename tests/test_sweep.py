@@ -278,3 +278,54 @@ def test_a_parameter_axis_changes_outcomes_per_case_in_one_batch(multi):
     assert not np.allclose(a["cycle_s"].values, b["cycle_s"].values, rtol=0, atol=1e-6)  # its own steady state
     rows = results.boundaries(dm)
     assert {r["controller.kappa"] for r in rows} == {190.0, 120.0}
+
+
+def test_a_failure_after_the_rollout_loses_no_simulation(smoke, tmp_path, monkeypatch):
+    """The finished batch is checkpointed before the results are written: if writing fails (here: a
+    disk error), --resume writes them without stepping a single case again."""
+    sw, out, ds = smoke
+    d = tmp_path / "run"
+    real = results.save
+
+    def disk_full(ds_, path):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(results, "save", disk_full)
+    with pytest.raises(OSError):
+        sweep.run(sw, d, progress_bar=False)
+    assert (d / "checkpoint.npz").is_file()
+    monkeypatch.setattr(results, "save", real)
+    ds2 = sweep.run(sw, d, resume=True, progress_bar=False)
+    assert ds2.attrs["steps_computed"] == 0 and ds2.attrs["resumed_at_chunk"] > 0
+    for v in ds.data_vars:
+        np.testing.assert_array_equal(ds2[v].values, ds[v].values, err_msg=v)
+
+
+def test_counts_beyond_32_bits_are_written(smoke, tmp_path):
+    """netCDF3 has no 64-bit integers: a sweep of 3.7 G case-steps (61,200 cases x 60,000 steps) must
+    still write its results (the count is kept exactly as a float64)."""
+    _, _, ds = smoke
+    big = ds.copy()
+    big.attrs["steps_computed"] = 3_672_000_000
+    results.save(big, tmp_path / "r.nc")
+    assert results.open_results(tmp_path / "r.nc").attrs["steps_computed"] == 3_672_000_000
+
+
+def test_acceptance_after_the_contact_compares_the_state_as_long_after_it(tmp_path):
+    """``acceptance.after_contact_s``: the reference is the steady gait's state that long after its right
+    heel contact, and an unpushed case is accepted there (its own state matches it every stride)."""
+    text = SMOKE.read_text().replace("horizon_s = 2.0", "horizon_s = 4.0") + \
+        "\n[engine]\naccept_on_orbit = true\n[acceptance]\nafter_contact_s = 0.2\nstrides = 1\nvelocity = 0.3\n"
+    p = tmp_path / "acc.toml"
+    p.write_text(text)
+    sw = sweep.load(p)
+    assert sweep.orbit_lag_steps(sw) == round(0.2 / sw.dt)
+    ds = sweep.run(sw, tmp_path / "run", progress_bar=False)
+    st = results.load_steady(tmp_path / "run" / "steady.npz", ds.attrs["fingerprint"])
+    lag = np.asarray(st.orbit_state.step) - 1 - np.asarray(st.orbit_state.last_hc)[:, 0]
+    assert st.orbit_lag == round(0.2 / sw.dt) and np.all(lag == st.orbit_lag)
+    zero = ds.sel(magnitude_N=0.0)
+    assert int(zero["accepted_early"].sum()) == zero["accepted_early"].size  # every unpushed case
+    assert np.all(zero["decided_s"].values < 4.0)
+    with pytest.raises(ConfigError, match="acceptance.after_contact_s = 0.2001 s: must be a whole number of steps"):
+        sweep.load(p, ["acceptance.after_contact_s=0.2001"])
