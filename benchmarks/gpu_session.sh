@@ -43,8 +43,8 @@ for stage in "$@"; do
     bisect) mj sweep fig5_bisect --out $W/fig5_bisect --quiet ;;
     fastfull) mj sweep fig5 --out $W/fig5_fast_full --set sim.dt_s=0.001 --set sim.contact_damping=implicit --quiet ;;
     fastlag) mj sweep fig5 --out $W/fig5_fast_lag --set engine.accept_on_orbit=true --set sim.dt_s=0.001 \
-              --set sim.contact_damping=implicit --set engine.host_below=64 --set acceptance.after_contact_s=0.25 \
-              --set acceptance.velocity=0.3 --set acceptance.phase=0.02 --quiet ;;
+              --set sim.contact_damping=implicit --set engine.host_below=64 --set acceptance.after_contact_s=0.25 --quiet ;;
+    lag05) mj sweep fig5 --out $W/fig5_lag05 --set engine.accept_on_orbit=true --set acceptance.after_contact_s=0.25 --quiet ;;
     kernels) run python3 benchmarks/step_kernels.py --batch 1024 --out $W/kernels_default.json
              run python3 benchmarks/step_kernels.py --batch 1024 --set sim.dt_s=0.001 --set sim.contact_damping=implicit \
                --out $W/kernels_implicit.json ;;

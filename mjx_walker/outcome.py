@@ -33,3 +33,32 @@ def check(w, p: WalkerParams, step, qpos, qvel, stall_x):
         outcome = xp.where(fell, Outcome.FELL, outcome)
     outcome = xp.where(unstable, Outcome.UNSTABLE, outcome)
     return outcome.astype(np.int32), stall_x
+
+
+def orbit_distance(qpos, qvel, phi, ref_q, ref_v, ref_phi, scale):
+    """Distance of a state from the unperturbed orbit for early acceptance (dimensionless, <= 1: on it).
+
+    ``ref_*`` hold K consecutive states of the unperturbed gait, one step apart (K, nq), (K, nv), (K, 2);
+    the distance is that to the nearest point of the polyline through them, in the max norm of the
+    errors divided by ``scale`` (positions, velocities, phases). With K copies of one state it is the
+    plain largest scaled error. Through three states one step apart it does not depend on which step a
+    heel contact happened to be detected at (a time shift of up to a step moves the state along the
+    orbit, not off it). qpos[0] (x) is ignored; phases are compared wrapped.
+    """
+    import jax.numpy as jnp
+
+    from .oscillators import wrap
+
+    def rel(q, v, ph):  # scaled coordinates relative to the first reference state (phases wrapped)
+        return jnp.concatenate([(q[1:] - ref_q[0, 1:]) / scale[0], (v - ref_v[0]) / scale[1],
+                                wrap(ph - ref_phi[0]) / scale[2]])
+
+    x = rel(qpos, qvel, phi)
+    r = [rel(ref_q[k], ref_v[k], ref_phi[k]) for k in range(ref_q.shape[0])]
+    best = jnp.max(jnp.abs(x - r[0]))
+    for k in range(ref_q.shape[0] - 1):
+        a, b = r[k], r[k + 1]
+        ab = b - a
+        t = jnp.clip(jnp.dot(x - a, ab) / jnp.maximum(jnp.dot(ab, ab), 1e-30), 0.0, 1.0)
+        best = jnp.minimum(best, jnp.max(jnp.abs(x - a - t * ab)))
+    return best

@@ -195,7 +195,8 @@ def save_steady(path: Path, st, sw, fp: str) -> None:
     from .state import to_arrays
 
     arrays = {"state." + k: np.asarray(v) for k, v in to_arrays(st.state).items()}
-    arrays.update({"orbit." + k: np.asarray(v) for k, v in to_arrays(st.orbit_state).items()})
+    for j, o in enumerate(st.orbit_state):
+        arrays.update({f"orbit{j}." + k: np.asarray(v) for k, v in to_arrays(o).items()})
     arrays.update({k: np.asarray(getattr(st, k)) for k in STEADY_FIELDS})
 
     def write(tmp):
@@ -215,7 +216,8 @@ def load_steady(path: Path, fp: str):
         if str(z["fingerprint"]) != fp:
             return None
         state = from_arrays({k[len("state."):]: v for k, v in z.items() if k.startswith("state.")})
-        orbit = from_arrays({k[len("orbit."):]: v for k, v in z.items() if k.startswith("orbit.")})
+        orbit = tuple(from_arrays({k[len(f"orbit{j}."):]: v for k, v in z.items() if k.startswith(f"orbit{j}.")})
+                      for j in range(3))
         return steady_mod.Steady(state=state, wall_s=float(z["wall_s"]), info={}, orbit_state=orbit,
                                  orbit_lag=int(z["orbit_lag"]),
                                  **{k: z[k].astype(bool) if k in ("converged", "walking") else z[k]

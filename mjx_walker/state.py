@@ -82,9 +82,10 @@ class WalkerParams(_Replace):
       min_hip_height (m), max_hat_pitch (rad), max_abs_qvel: () outcome rules.
       stall_window: () int32 steps (0: off); stall_min_progress: () m.
       stop_step: () int32 step at which the case ends (survived if still walking).
-      orbit_q (nq,), orbit_v (nv,), orbit_phi (2,): the unperturbed gait's state ``orbit_lag`` steps after
-        a right heel contact (early acceptance: a pushed case back on this orbit ends as survived; x is
-        ignored); orbit_lag: () int32 those steps (0: just after the heel contact);
+      orbit_q (3, nq), orbit_v (3, nv), orbit_phi (3, 2): the unperturbed gait's states ``orbit_lag`` - 1,
+        ``orbit_lag`` and + 1 steps after a right heel contact (three copies of the state just after it
+        for lag 0). Early acceptance: a pushed case back on this orbit ends as survived
+        (``outcome.orbit_distance``; x is ignored); orbit_lag: () int32 (0: just after the heel contact);
       orbit_scale: (3,) error scales for positions (m, rad), velocities (m/s, rad/s), phases (rad);
       orbit_strides: () int32 consecutive right heel contacts within scale needed (0: no early acceptance).
       reset_mode: () int32, 0 none, 1 contact, 2 off, 3 both; reset_start: () int32 step it is switched on.

@@ -45,8 +45,8 @@ class Steady:
 
     Attributes:
       state: the State at the last right heel contact (step = its absolute step).
-      orbit_state: the State ``orbit_lag`` steps after the latest right heel contact (the reference of
-        early acceptance; ``state`` itself for lag 0).
+      orbit_state: three States, ``orbit_lag`` - 1, ``orbit_lag`` and + 1 steps after the latest right
+        heel contact (the reference of early acceptance; three times ``state`` for lag 0).
       cycle_s: (n,) mean right-HC-to-HC duration of the last ``strides`` strides (s).
       change_pct: (n,) largest change between consecutive strides among them (% of cycle_s).
       strides_s: (n, MAX_STRIDES) stride durations since the switch, in order (NaN padded).
@@ -90,7 +90,8 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     p = engine.batch(plist)
     s = engine.init_batch(w, p)
     res = engine.rollout(w, p, s, total, recorder=engine.Recorder(every, _hc_sample),
-                         snapshot=(0, int(orbit_lag)), progress=progress, host_below=host_below)
+                         snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()),
+                         progress=progress, host_below=host_below)
     rec = res.records
     n = len(plist)
     strides = np.full((n, MAX_STRIDES), np.nan)
@@ -108,14 +109,13 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     outcome = np.asarray(res.state.outcome)
     walking = outcome == Outcome.WALKING
     converged = walking & np.isfinite(change) & (change <= spec.tolerance_pct)
-    snap, orbit = res.snapshot
-    if orbit_lag == 0:
-        orbit = snap
+    snap, *orbit = res.snapshot
+    orbit = tuple(orbit) if orbit_lag else (snap,) * 3
     hc_step = np.asarray(snap.last_hc)[:, 0]
     if np.any(walking & (np.asarray(snap.step) < settle)):
         raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "
                           "steady.after_switch_s")
-    if np.any(walking & (np.asarray(orbit.step) < settle)):
+    if np.any(walking & (np.asarray(orbit[0].step) < settle)):
         raise ConfigError(f"steady: no state {orbit_lag * dt:g} s after a right heel contact since the switch in "
                           "some case; lengthen steady.after_switch_s or shorten acceptance.after_contact_s")
     return Steady(state=snap, cycle_s=cycle, change_pct=change, strides_s=strides, converged=converged,

@@ -102,16 +102,13 @@ def _tally(w: walker.Walker, p: WalkerParams, s: State, d, hc_right):
 
 def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, last_hc_right):
     """(on_orbit count, accepted): ``orbit_lag`` steps after each right heel contact after the push, is
-    the state within ``orbit_scale`` of the unperturbed gait's state as long after its heel contact (all of
-    qpos but x, qvel, phases)? Away from the impact (lag > 0) the comparison does not depend on the step
-    at which a heel contact happens to be detected."""
+    the state within ``orbit_scale`` of the unperturbed gait's states as long after its heel contact (all
+    of qpos but x, qvel, phases)? With lag > 0 the comparison is against the orbit between one step before
+    and one step after that, so it does not depend on the step at which a heel contact is detected."""
     if not w.index.has_root:
         return s.on_orbit, s.accepted
     after = s.step >= push.start(p, s) + p.push_steps
-    dq = jnp.abs(qpos[1:] - p.orbit_q[1:]).max() / p.orbit_scale[0]
-    dv = jnp.abs(qvel - p.orbit_v).max() / p.orbit_scale[1]
-    dphi = jnp.abs(oscillators.wrap(phi - p.orbit_phi)).max() / p.orbit_scale[2]
-    near = jnp.maximum(jnp.maximum(dq, dv), dphi) <= 1.0
+    near = outcome.orbit_distance(qpos, qvel, phi, p.orbit_q, p.orbit_v, p.orbit_phi, p.orbit_scale) <= 1.0
     check = (s.step - last_hc_right == p.orbit_lag) & after & (p.orbit_strides > 0)
     count = jnp.where(check, jnp.where(near, s.on_orbit + 1, 0), s.on_orbit).astype(s.on_orbit.dtype)
     return count, s.accepted | (check & (count >= p.orbit_strides))

@@ -381,8 +381,9 @@ def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
     acc = spec.acceptance
     orbit_strides = np.int32(acc.strides if spec.engine.accept_on_orbit else 0)
     orbit_scale = np.asarray([acc.position, acc.velocity, acc.phase], base[0].push_force.dtype)
-    orb = st.orbit_state
-    snap_q, snap_v, snap_phi = (np.asarray(x) for x in (orb.qpos, orb.qvel, orb.phi))
+    # (variant x mode, 3, ...): the orbit around the comparison point, one step apart
+    snap_q, snap_v, snap_phi = (np.stack([np.asarray(getattr(o, f)) for o in st.orbit_state], axis=1)
+                                for f in ("qpos", "qvel", "phi"))
     orbit_lag = np.int32(st.orbit_lag)
     n_var = len(sw.variants)
     T = st.cycle_s.reshape(n_var, n_modes).copy()

@@ -124,8 +124,8 @@ def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: fl
         max_abs_qvel=f(o.max_abs_qvel), stall_window=i(steps_of("outcome.stall_window_s", o.stall_window_s, dt)),
         stall_min_progress=f(o.stall_min_progress_m),
         stop_step=i(NEVER if stop_s is None else steps_of("stop", stop_s, dt)),
-        orbit_q=xp.zeros(len(body.ROOT_JOINTS) + len(body.LEG_JOINTS), dtype),  # nq of the free walker
-        orbit_v=xp.zeros(len(body.ROOT_JOINTS) + len(body.LEG_JOINTS), dtype), orbit_phi=xp.zeros(2, dtype),
+        orbit_q=xp.zeros((3, len(body.ROOT_JOINTS) + len(body.LEG_JOINTS)), dtype),  # 3 x nq of the free walker
+        orbit_v=xp.zeros((3, len(body.ROOT_JOINTS) + len(body.LEG_JOINTS)), dtype), orbit_phi=xp.zeros((3, 2), dtype),
         orbit_scale=f([0.01, 0.1, 0.01]), orbit_strides=i(0), orbit_lag=i(0),
         reset_mode=i(reset_mode_code(reset)), reset_start=i(steps_of("reset start", reset_start_s, dt)),
         push_force=f(pu.force_N), push_start=i(steps_of("push.onset_s", pu.onset_s, dt)),

@@ -322,10 +322,37 @@ def test_acceptance_after_the_contact_compares_the_state_as_long_after_it(tmp_pa
     assert sweep.orbit_lag_steps(sw) == round(0.2 / sw.dt)
     ds = sweep.run(sw, tmp_path / "run", progress_bar=False)
     st = results.load_steady(tmp_path / "run" / "steady.npz", ds.attrs["fingerprint"])
-    lag = np.asarray(st.orbit_state.step) - 1 - np.asarray(st.orbit_state.last_hc)[:, 0]
-    assert st.orbit_lag == round(0.2 / sw.dt) and np.all(lag == st.orbit_lag)
+    L = round(0.2 / sw.dt)
+    lags = [np.asarray(o.step) - 1 - np.asarray(o.last_hc)[:, 0] for o in st.orbit_state]
+    assert st.orbit_lag == L and all(np.all(g == L + k) for g, k in zip(lags, (-1, 0, 1)))
     zero = ds.sel(magnitude_N=0.0)
     assert int(zero["accepted_early"].sum()) == zero["accepted_early"].size  # every unpushed case
     assert np.all(zero["decided_s"].values < 4.0)
     with pytest.raises(ConfigError, match="acceptance.after_contact_s = 0.2001 s: must be a whole number of steps"):
         sweep.load(p, ["acceptance.after_contact_s=0.2001"])
+
+
+def test_orbit_distance_is_the_scaled_distance_to_the_orbit_polyline():
+    """outcome.orbit_distance: the largest scaled error for three copies of one state; along the polyline
+    through three states a step apart (a sub-step time shift) no error at all; phases wrapped."""
+    from mjx_walker.outcome import orbit_distance
+
+    nq = 9
+    scale = np.array([0.01, 0.1, 0.01])
+    q0, v0, ph0 = np.linspace(0, 0.8, nq), np.linspace(-1, 1, nq), np.array([0.5, 3.6])
+    same = lambda x: np.stack([x] * 3)
+    d = lambda q, v, ph, rq, rv, rph: float(orbit_distance(q, v, ph, rq, rv, rph, scale))
+    assert d(q0, v0, ph0, same(q0), same(v0), same(ph0)) == 0.0
+    v1 = v0.copy(); v1[4] += 0.05
+    assert np.isclose(d(q0, v1, ph0, same(q0), same(v0), same(ph0)), 0.5)
+    q1 = q0.copy(); q1[0] += 7.0  # x is ignored
+    assert d(q1, v0, ph0, same(q0), same(v0), same(ph0)) == 0.0
+    # wrapped phases: pi - 0.001 against -pi + 0.001 is 0.002 apart
+    assert np.isclose(d(q0, v0, np.array([np.pi - 0.001, 3.6]), same(q0), same(v0),
+                        same(np.array([-np.pi + 0.001, 3.6]))), 0.2)
+    # three states a step apart: an impact changes velocities by 2.3 rad/s per step
+    step = np.zeros(nq); step[5] = 2.3
+    rv = np.stack([v0 - step, v0, v0 + step])
+    assert np.isclose(d(q0, v0 + 0.4 * step, ph0, same(q0), rv, same(ph0)), 0.0, atol=1e-12)
+    assert np.isclose(d(q0, v0 + 0.4 * step, ph0, same(q0), same(v0), same(ph0)), 9.2)  # one state only
+    assert np.isclose(d(q0, v0 + 2.0 * step, ph0, same(q0), rv, same(ph0)), 23.0)  # beyond the polyline's end
