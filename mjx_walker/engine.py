@@ -276,7 +276,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
             "devices": [str(d) for d in main.devices], "blocks": 1, "resumed_at_chunk": k0,
             "transfer_s": 0.0, "host_devices": [str(d) for d in host.devices] if host is not None else [],
-            "host_chunks": 0, "chunk_run_s": []}
+            "host_chunks": 0, "chunk_run_s": [], "active_per_chunk": []}
     dev = devices_for(len(cur_idx))
 
     def get_fn(pb, sb, snb):
@@ -368,6 +368,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     rec = _take(rec, np.asarray(recorder.cases))
                 records.append(jax.device_get(rec))
             n_active = int(np.sum(~ended[:n_valid]))
+            info["active_per_chunk"].append(n_active)
             if progress is not None:
                 valid = cur_idx[:n_valid]
                 run = ~ended[:n_valid] & (valid < B)

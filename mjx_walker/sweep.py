@@ -125,9 +125,10 @@ class AcceptanceSpec:
     velocity: float = number(0, 10, "m/s or rad/s", "largest |qdot - qdot_orbit|", lo_open=True, default=0.1)
     phase: float = number(0, 3.2, "rad", "largest phase difference", lo_open=True, default=0.01)
     after_contact_s: float = number(0, 0.5, "s", "the states are compared this long after each right heel "
-                                    "contact (0: just after it). At the impact one step more or less before the "
-                                    "contact is detected changes joint velocities by about 2 rad/s (seen at "
-                                    "dt 1 ms in the off and both modes)", default=0.0)
+                                    "contact, against the orbit from one step before to one after (0: just after "
+                                    "the contact, against that state alone). At the impact one step more or less "
+                                    "before the contact is detected changes joint velocities by about 2 rad/s "
+                                    "(seen at dt 1 ms in the off and both modes)", default=0.25)
 
 
 @dataclasses.dataclass(frozen=True)

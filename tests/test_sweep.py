@@ -311,23 +311,37 @@ def test_counts_beyond_32_bits_are_written(smoke, tmp_path):
     assert results.open_results(tmp_path / "r.nc").attrs["steps_computed"] == 3_672_000_000
 
 
-def test_acceptance_after_the_contact_compares_the_state_as_long_after_it(tmp_path):
-    """``acceptance.after_contact_s``: the reference is the steady gait's state that long after its right
-    heel contact, and an unpushed case is accepted there (its own state matches it every stride)."""
-    text = SMOKE.read_text().replace("horizon_s = 2.0", "horizon_s = 4.0") + \
-        "\n[engine]\naccept_on_orbit = true\n[acceptance]\nafter_contact_s = 0.2\nstrides = 1\nvelocity = 0.3\n"
+ACCEPT = SMOKE.read_text().replace("horizon_s = 2.0", "horizon_s = 4.0")
+
+
+@pytest.fixture(scope="module")
+def full_4s(tmp_path_factory):
+    d = tmp_path_factory.mktemp("full4")
+    (d / "s.toml").write_text(ACCEPT)
+    return sweep.run(sweep.load(d / "s.toml"), d / "run", progress_bar=False)
+
+
+@pytest.mark.parametrize("after", [0.0, 0.2])
+def test_early_acceptance_ends_only_cases_that_survive_the_horizon(tmp_path, full_4s, after):
+    """``engine.accept_on_orbit``: the reference is the steady gait's state ``after_contact_s`` after its
+    right heel contact (the three states one step apart around it); every unpushed case is accepted before
+    the horizon, and every case accepted early survived the full horizon without early acceptance."""
+    text = ACCEPT + f"\n[engine]\naccept_on_orbit = true\n[acceptance]\nafter_contact_s = {after}\nstrides = 1\nvelocity = 0.3\n"
     p = tmp_path / "acc.toml"
     p.write_text(text)
     sw = sweep.load(p)
-    assert sweep.orbit_lag_steps(sw) == round(0.2 / sw.dt)
+    L = round(after / sw.dt)
+    assert sweep.orbit_lag_steps(sw) == L
     ds = sweep.run(sw, tmp_path / "run", progress_bar=False)
     st = results.load_steady(tmp_path / "run" / "steady.npz", ds.attrs["fingerprint"])
-    L = round(0.2 / sw.dt)
     lags = [np.asarray(o.step) - 1 - np.asarray(o.last_hc)[:, 0] for o in st.orbit_state]
-    assert st.orbit_lag == L and all(np.all(g == L + k) for g, k in zip(lags, (-1, 0, 1)))
+    assert st.orbit_lag == L and all(np.all(g == L + k) for g, k in zip(lags, (-1, 0, 1) if L else (0, 0, 0)))
     zero = ds.sel(magnitude_N=0.0)
     assert int(zero["accepted_early"].sum()) == zero["accepted_early"].size  # every unpushed case
     assert np.all(zero["decided_s"].values < 4.0)
+    acc = ds["accepted_early"].values == 1
+    assert np.all(full_4s["survived"].values[acc] == 1) and np.all(ds["survived"].values[acc] == 1)
+    np.testing.assert_array_equal(ds["survived"].values, full_4s["survived"].values)
     with pytest.raises(ConfigError, match="acceptance.after_contact_s = 0.2001 s: must be a whole number of steps"):
         sweep.load(p, ["acceptance.after_contact_s=0.2001"])
 
