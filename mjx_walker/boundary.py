@@ -15,8 +15,9 @@ survived after a smaller one failed (on the grid or among the probes), ``boundar
 Brackets of a (walker, mode) whose steady state or control failed (``baseline_ok = 0``), and limits
 not bracketed by the grid (every push of that direction survived), are not refined.
 
-Each finished round is saved (``round-K.npz``, with the run's fingerprint); an interrupted round
-resumes from its checkpoint, and a resumed run skips the rounds already done.
+Each finished round is saved (``round-K.npz``, with the run's fingerprint, deleted once ``results.nc``
+holds it); an interrupted round resumes from its checkpoint, and a resumed run skips the rounds already
+done (a round file is used only if it holds exactly the brackets planned).
 """
 
 from __future__ import annotations
@@ -111,14 +112,27 @@ def _round_file(out: Path, r: int) -> Path:
     return out / f"round-{r}.npz"
 
 
-def _load_round(path: Path, fp: str) -> dict | None:
+def _load_round(path: Path, fp: str, todo) -> dict | None:
+    """A finished round of these inputs with exactly the brackets ``todo`` (else None: it is re-run)."""
+    import zipfile
+
     try:
         z = np.load(path, allow_pickle=False)
         if str(z["fingerprint"]) != fp:
             return None
-        return {k: np.asarray(z[k]) for k in ("idx", "direction", "magnitude_N", "outcome", "steps", "wall_s", "compile_s")}
-    except (OSError, KeyError, ValueError):
+        rd = {k: np.asarray(z[k]) for k in ("idx", "direction", "magnitude_N", "outcome", "steps", "wall_s", "compile_s")}
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
         return None
+    same = (len(rd["idx"]) == len(todo) and all(
+        tuple(i) == idx and int(d_) == d and np.allclose(m_, m) for i, d_, m_, (idx, d, m) in
+        zip(rd["idx"].tolist(), rd["direction"], rd["magnitude_N"], todo)))
+    return rd if same else None
+
+
+def remove_rounds(out: Path, n: int) -> None:
+    """Delete the round files once ``results.nc`` holds them."""
+    for r in range(1, n + 1):
+        _round_file(out, r).unlink(missing_ok=True)
 
 
 def run(sw, cases, ds, w, out: Path, fp: str, chunk: int, resume: bool, progress_bar: bool, log):
@@ -135,7 +149,7 @@ def run(sw, cases, ds, w, out: Path, fp: str, chunk: int, resume: bool, progress
             log(f"bisect: every bracket is within {spec.tolerance_N:g} N after {r} round(s)")
             break
         f = _round_file(out, r + 1)
-        done_round = _load_round(f, fp) if (resume and f.is_file()) else None
+        done_round = _load_round(f, fp, todo) if (resume and f.is_file()) else None
         if done_round is None:
             done_round = _run_round(sw, cases, w, todo, dims, grid_shape, mag_axis, out, fp, chunk, r + 1,
                                     resume, progress_bar, log)

@@ -336,8 +336,10 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     def sizes_of(d: _Devices, top: int) -> list[int]:
         return _bucket_sizes(top, d.n, min_bucket if min_bucket is not None else MIN_BUCKET["cpu" if d.cpu else "gpu"])
 
-    sizes = sizes_of(dev, Bp)
-    if host is not None and dev is main:  # below host_cap the buckets are the host's
+    # The bucket sizes follow from the whole batch alone (a resumed run compiles the same shapes).
+    top = devices_for(Bp)
+    sizes = sizes_of(top, Bp)
+    if host is not None and top is main:  # below host_cap the buckets are the host's
         sizes = [sz for sz in sizes if sz > host_cap] + sizes_of(host, host_cap)
     interrupted = False
     old_handler = None
@@ -368,7 +370,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     rec = _take(rec, np.asarray(recorder.cases))
                 records.append(jax.device_get(rec))
             n_active = int(np.sum(~ended[:n_valid]))
-            info["active_per_chunk"].append(n_active)
+            info["active_per_chunk"].append(int(np.sum(~ended[:n_valid] & (cur_idx[:n_valid] < B))))
             if progress is not None:
                 valid = cur_idx[:n_valid]
                 run = ~ended[:n_valid] & (valid < B)
@@ -389,6 +391,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     scatter_back()
                     active = cur_idx[:n_valid][~ended[:n_valid]]
                     filler = cur_idx[:n_valid][ended[:n_valid]][:1]
+                    if filler.size == 0:  # nothing ended among the real rows: any row fills (dropped)
+                        filler = cur_idx[:1]
                     cur_idx = np.concatenate([active, np.repeat(filler, target - len(active))])
                     n_valid = len(active)
                     dev = devices_for(target)

@@ -115,7 +115,9 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     if np.any(walking & (np.asarray(snap.step) < settle)):
         raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "
                           "steady.after_switch_s")
-    if np.any(walking & (np.asarray(orbit[0].step) < settle)):
+    # Each reference is the latest of its lag: if the run ended between them, the last comes from the
+    # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
+    if np.any(walking & (np.min([np.asarray(o.step) for o in orbit], axis=0) < settle)):
         raise ConfigError(f"steady: no state {orbit_lag * dt:g} s after a right heel contact since the switch in "
                           "some case; lengthen steady.after_switch_s or shorten acceptance.after_contact_s")
     return Steady(state=snap, cycle_s=cycle, change_pct=change, strides_s=strides, converged=converged,

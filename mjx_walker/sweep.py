@@ -515,6 +515,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         ds = boundary.run(sw, cases, ds, w, out, fp, chunk, resume, progress_bar, log)
     results.save(ds, res_file)
     grid_file.unlink(missing_ok=True)
+    if sw.spec.method == "bisect":
+        boundary.remove_rounds(out, sw.spec.bisect.rounds)
     results.write_derived(ds, out)
     (out / "checkpoint.npz").unlink(missing_ok=True)
     return ds

@@ -144,7 +144,7 @@ def test_an_interrupted_search_resumes_to_the_same_results(tiny, monkeypatch):
     msgs = []
     ds2 = sweep.run(sw, out, resume=True, progress_bar=False, log=msgs.append)
     assert not any(m.startswith("bisect round 1") for m in msgs) and any(m.startswith("bisect round 2") for m in msgs)
-    assert not (out / "grid.nc").exists()
+    assert not (out / "grid.nc").exists() and not list(out.glob("round-*.npz"))  # results.nc holds them
     for v in ("outcome", "probe_magnitude_N", "probe_outcome"):
         np.testing.assert_array_equal(ds2[v].values, ds[v].values, err_msg=v)
 
