@@ -51,37 +51,51 @@ def key_dims(ds) -> list[str]:
     return [d for d in ds["outcome"].dims if d != "magnitude_N"]
 
 
-def tried(ds, idx: tuple, sign: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every magnitude of one direction tried at the limit ``idx`` (grid and probes) and its outcome."""
-    mags = np.asarray(ds["magnitude_N"].values, float)
-    oc = ds["outcome"].transpose(*key_dims(ds), "magnitude_N").values[idx]
-    if "probe_magnitude_N" in ds:
-        d = DIRECTIONS.index("forward" if sign > 0 else "backward")
-        pm = ds["probe_magnitude_N"].transpose(*key_dims(ds), "direction", "probe").values[idx][d]
-        po = ds["probe_outcome"].transpose(*key_dims(ds), "direction", "probe").values[idx][d]
-        keep = np.isfinite(pm)
-        mags, oc = np.concatenate([mags, pm[keep]]), np.concatenate([oc, po[keep]])
-    side = mags > 0 if sign > 0 else mags < 0
-    return mags[side], oc[side]
+@dataclasses.dataclass(frozen=True)
+class Tried:
+    """Every push tried (the grid's and the search's), the limit's axes first: ``outcome`` (..., magnitude),
+    ``probe_magnitude`` / ``probe_outcome`` (..., direction, probe) or None without a search."""
+
+    magnitudes: np.ndarray
+    outcome: np.ndarray
+    probe_magnitude: np.ndarray | None
+    probe_outcome: np.ndarray | None
+
+    @classmethod
+    def of(cls, ds) -> "Tried":
+        dims = key_dims(ds)
+        probes = "probe_magnitude_N" in ds
+        pt = lambda v: ds[v].transpose(*dims, "direction", "probe").values if probes else None
+        return cls(np.asarray(ds["magnitude_N"].values, float), ds["outcome"].transpose(*dims, "magnitude_N").values,
+                   pt("probe_magnitude_N"), pt("probe_outcome"))
+
+    def at(self, idx: tuple, sign: int) -> tuple[np.ndarray, np.ndarray]:
+        """The magnitudes of one direction tried at the limit ``idx`` and their outcomes."""
+        mags, oc = self.magnitudes, self.outcome[idx]
+        if self.probe_magnitude is not None:
+            d = DIRECTIONS.index("forward" if sign > 0 else "backward")
+            pm, po = self.probe_magnitude[idx][d], self.probe_outcome[idx][d]
+            keep = np.isfinite(pm)
+            mags, oc = np.concatenate([mags, pm[keep]]), np.concatenate([oc, po[keep]])
+        side = mags > 0 if sign > 0 else mags < 0
+        return mags[side], oc[side]
 
 
 def plan(ds, spec: BisectSpec) -> list[tuple[tuple, int, np.ndarray]]:
-    """The next round's probes: ``(limit index, direction index, magnitudes)`` per bracket to refine."""
-    from .results import _limit
+    """The next round's probes: ``(limit index, direction index, magnitudes)`` per bracket to refine:
+    the brackets of :func:`mjx_walker.results.boundaries` wider than ``tolerance_N`` (good baselines only)."""
+    from .results import boundaries
 
-    ok = ds["baseline_ok"].transpose(*key_dims(ds), "magnitude_N").values
+    shape = tuple(ds.sizes[d] for d in key_dims(ds))
+    j = np.arange(1, spec.points + 1)
     out = []
-    for idx in np.ndindex(*ok.shape[:-1]):
-        if not np.all(ok[idx]):
+    for idx, row in zip(np.ndindex(*shape), boundaries(ds)):
+        if not row["baseline_ok"]:
             continue
-        for d, sign in enumerate((-1, +1)):
-            m, o = tried(ds, idx, sign)
-            lim = _limit(m, o, sign)
-            lo, hi = lim["limit"], lim["fail"]
-            if not np.isfinite(hi) or abs(hi - lo) <= spec.tolerance_N:
-                continue
-            j = np.arange(1, spec.points + 1)
-            out.append((idx, d, lo + (hi - lo) * j / (spec.points + 1)))
+        for d, side in enumerate(("lower", "upper")):
+            lo, hi = row[f"{side}_N"], row[f"{side}_fail_N"]
+            if np.isfinite(hi) and abs(hi - lo) > spec.tolerance_N:
+                out.append((idx, d, lo + (hi - lo) * j / (spec.points + 1)))
     return out
 
 

@@ -574,7 +574,7 @@ def accepted_candidate(spec: CalibSpec, res: dict, last_horizon: bool, modes: tu
     if any(res["outcome"].get(m) != "walking" for m in RESET_MODES):
         return False
     by_mode = res.get("metrics_by_mode", {})
-    if any(not all(ok for _, ok in gait_bars(by_mode.get(m)).values()) for m in RESET_MODES):
+    if not all(bars_met(gait_bars(by_mode.get(m))) for m in RESET_MODES):
         return False
     return all(f >= 1.0 for f in res.get("push_frac", ()))
 
@@ -634,6 +634,11 @@ def gait_bars(m: dict | None) -> dict:
     return {k: [terms[k], bool(np.isfinite(terms[k]) and lo <= terms[k] <= hi)] for k, (lo, hi) in GAIT_BARS.items()}
 
 
+def bars_met(bars: dict) -> bool:
+    """Whether every bar of one mode's :func:`gait_bars` is met."""
+    return all(ok for _, ok in bars.values())
+
+
 def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_path: str | Path | None = None,
                 log=None, progress=None, overrides: dict | None = None) -> list[dict]:
     """All four reset modes of each config in one batched rollout (the ``walk`` protocol: settle without
@@ -654,7 +659,7 @@ def check_modes(config_paths: list[str], seconds: float, settle_s: float, out_pa
         bars = {m: gait_bars(r.get("metrics")) for m, r in zip(RESET_MODES, rr)}
         walked = all(r["outcome"] == "walking" for r in rr)
         out.append({"config": str(pth), "overrides": dict(overrides or {}), "seconds_counted": seconds, "settle_s": settle_s,
-                    "accepted": bool(walked and all(ok for b in bars.values() for _, ok in b.values())),
+                    "accepted": bool(walked and all(bars_met(b) for b in bars.values())),
                     "walked_all_modes": walked, "bars": bars,
                     "device": str(jax.devices()[0]), "dtype": str(np.dtype(walker.native_dtype())),
                     "survived_s": {m: r["t_survived"] - settle_s for m, r in zip(RESET_MODES, rr)},

@@ -82,26 +82,23 @@ def full_sample(w: walker.Walker, p: WalkerParams, s: State) -> dict:
     return dict(lean_sample(w, p, s), qvel=s.qvel, act=s.act, points=walker.stick_points(w, p, s.qpos))
 
 
-def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, snapshot=False,
+def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, lags: tuple[int, ...] = (),
                unroll: int = 1):
     """``(p, s, snap) -> (s, snap, records)`` for a batch: ``chunk_steps`` steps of every case.
 
-    Records have shape (batch, chunk_steps / every, ...). ``snap`` is updated to the state just after
-    every right heel contact when ``snapshot`` is True; with a tuple of lags it is a tuple of states, the
-    k-th updated ``lags[k]`` steps after every right heel contact (else passed through, may be None).
+    Records have shape (batch, chunk_steps / every, ...). ``snap`` is a tuple of states, the k-th updated
+    ``lags[k]`` steps after every right heel contact (lag 0: just after it); with no lags it is passed
+    through (may be None).
     """
     if recorder is not None and chunk_steps % recorder.every:
         raise ValueError(f"chunk of {chunk_steps} steps is not a multiple of the record interval {recorder.every}")
-
-    lags = snapshot_lags(snapshot)
 
     def one(p, s, snap):
         s = step_fn(w, p, s)
         if lags:
             since = s.step - 1 - s.last_hc[0]  # steps since the latest right heel contact
-            new = tuple(jax.tree_util.tree_map(lambda a, b: jnp.where(since == lag, a, b), s, sn)
-                        for lag, sn in zip(lags, snap if isinstance(snapshot, tuple) else (snap,)))
-            snap = new if isinstance(snapshot, tuple) else new[0]
+            snap = tuple(jax.tree_util.tree_map(lambda a, b: jnp.where(since == lag, a, b), s, sn)
+                         for lag, sn in zip(lags, snap))
         return s, snap
 
     vone = jax.vmap(one)
@@ -257,8 +254,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     if Bp != B:  # pad with copies of the last case (their results are dropped)
         pad = np.concatenate([np.arange(B), np.full(Bp - B, B - 1)])
         host_p, host_s = _take(host_p, pad), _take(host_s, pad)
-    copy_s = lambda: jax.tree_util.tree_map(lambda x: np.array(x, copy=True), host_s)
-    host_snap = (tuple(copy_s() for _ in snapshot) if isinstance(snapshot, tuple) else copy_s()) if snapshot else None
+    lags = snapshot_lags(snapshot)
+    host_snap = tuple(jax.tree_util.tree_map(lambda x: np.array(x, copy=True), host_s) for _ in lags) or None
     n_chunks = int(math.ceil(steps / chunk_steps))
     start_step = np.asarray(host_s.step).astype(np.int64)
     stop_step = np.minimum(np.asarray(host_p.stop_step).astype(np.int64), start_step + n_chunks * chunk_steps)
@@ -271,7 +268,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         saved = _load_checkpoint(ckpt, fingerprint, host_s, host_snap)
         host_s, host_snap = saved["state"], saved["snapshot"]
         cur_idx, k0, n_valid = saved["cur_idx"], saved["chunk"], saved["n_valid"]
-    jitted = jax.jit(make_chunk(w, chunk_steps, recorder, snapshot, unroll))
+    jitted = jax.jit(make_chunk(w, chunk_steps, recorder, lags, unroll))
     compiled: dict[tuple, Any] = {}
     info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
             "devices": [str(d) for d in main.devices], "blocks": 1, "resumed_at_chunk": k0,
@@ -316,7 +313,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     def upload():
         t0 = time.perf_counter()
         out = (dev.put(_take(host_p, cur_idx)), dev.put(_take(host_s, cur_idx)),
-               dev.put(_take(host_snap, cur_idx)) if snapshot else None)
+               dev.put(_take(host_snap, cur_idx)) if host_snap is not None else None)
         info["transfer_s"] += time.perf_counter() - t0
         return out
 
@@ -370,10 +367,10 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     rec = _take(rec, np.asarray(recorder.cases))
                 records.append(jax.device_get(rec))
             n_active = int(np.sum(~ended[:n_valid]))
-            info["active_per_chunk"].append(int(np.sum(~ended[:n_valid] & (cur_idx[:n_valid] < B))))
+            valid = cur_idx[:n_valid]
+            run = ~ended[:n_valid] & (valid < B)  # running real cases (not the padding copies)
+            info["active_per_chunk"].append(int(run.sum()))
             if progress is not None:
-                valid = cur_idx[:n_valid]
-                run = ~ended[:n_valid] & (valid < B)
                 work = need.copy()  # an ended case's work is done
                 steps_now = np.asarray(bs.step).astype(np.int64)[:n_valid][run]
                 work[valid[run]] = np.minimum(steps_now - start_step[valid[run]], need[valid[run]])
@@ -419,7 +416,9 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     info["wall_s"] = time.perf_counter() - t_wall
     info["steps_decided"] = int(need[:B].sum())
     state = _take(host_s, np.arange(B))
-    snap = _take(host_snap, np.arange(B)) if snapshot else None
+    snap = _take(host_snap, np.arange(B)) if host_snap is not None else None
+    if snap is not None and not isinstance(snapshot, tuple):  # snapshot=True: the one state itself
+        snap = snap[0]
     recs = None
     if records:
         n_rec = B if recorder.cases is None else len(recorder.cases)

@@ -54,8 +54,8 @@ def orbit_distance(qpos, qvel, phi, ref_q, ref_v, ref_phi, scale):
                                 wrap(ph - ref_phi[0]) / scale[2]])
 
     x = rel(qpos, qvel, phi)
-    r = [rel(ref_q[k], ref_v[k], ref_phi[k]) for k in range(ref_q.shape[0])]
-    best = jnp.max(jnp.abs(x - r[0]))
+    r = [jnp.zeros_like(x)] + [rel(ref_q[k], ref_v[k], ref_phi[k]) for k in range(1, ref_q.shape[0])]
+    best = jnp.max(jnp.abs(x))  # to the first reference state itself
     for k in range(ref_q.shape[0] - 1):
         a, b = r[k], r[k + 1]
         ab = b - a

@@ -261,17 +261,18 @@ def boundaries(ds) -> list[dict]:
     the largest push tried failed (fell or stalled), so the limit lies inside the grid. An unstable case
     ends the contiguous run (it is no survival) and is counted in ``n_unstable`` (grid cases).
     ``baseline_ok`` 0: the unpushed walker itself failed."""
-    from .boundary import key_dims, tried
+    from .boundary import Tried, key_dims
 
     other = key_dims(ds)
-    oc = ds["outcome"].transpose(*other, "magnitude_N").values
+    tried = Tried.of(ds)
+    oc = tried.outcome
     ok = ds["baseline_ok"].transpose(*other, "magnitude_N").values
     rows = []
     for idx in np.ndindex(*oc.shape[:-1]):
         o = oc[idx]
         row = {d: ds[d].values[i].item() if hasattr(ds[d].values[i], "item") else ds[d].values[i]
                for d, i in zip(other, idx)}
-        lo, up = _limit(*tried(ds, idx, -1), -1), _limit(*tried(ds, idx, +1), +1)
+        lo, up = _limit(*tried.at(idx, -1), -1), _limit(*tried.at(idx, +1), +1)
         row.update(lower_N=lo["limit"], upper_N=up["limit"], lower_fail_N=lo["fail"], upper_fail_N=up["fail"],
                    lower_contiguous=lo["contiguous"],
                    upper_contiguous=up["contiguous"], lower_bracketed=lo["bracketed"], upper_bracketed=up["bracketed"],

@@ -100,7 +100,7 @@ def _tally(w: walker.Walker, p: WalkerParams, s: State, d, hc_right):
                      hc_after=hc_after, n_hc_after=t.n_hc_after + count, hc_recent=recent)
 
 
-def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, last_hc_right, hc_right):
+def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, last_hc_right):
     """(on_orbit count, accepted): ``orbit_lag`` steps after each right heel contact after the push, is
     the state within ``orbit_scale`` of the unperturbed gait's states as long after its heel contact (all
     of qpos but x, qvel, phases)? With lag > 0 the comparison is against the orbit between one step before
@@ -111,7 +111,7 @@ def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, last_hc
     near = outcome.orbit_distance(qpos, qvel, phi, p.orbit_q, p.orbit_v, p.orbit_phi, p.orbit_scale) <= 1.0
     check = (s.step - last_hc_right == p.orbit_lag) & after & (p.orbit_strides > 0)
     # a heel contact before the last one's check came (a stride shorter than the lag) breaks the run
-    missed = hc_right & (s.step - s.last_hc[0] < p.orbit_lag)
+    missed = (last_hc_right == s.step) & (s.step - s.last_hc[0] < p.orbit_lag)
     count = jnp.where(check, jnp.where(near, s.on_orbit + 1, 0), jnp.where(missed, 0, s.on_orbit))
     count = count.astype(s.on_orbit.dtype)
     return count, s.accepted | (check & (count >= p.orbit_strides))
@@ -144,7 +144,7 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
     n = s.step + 1
     code, stall_x = outcome.check(w, p, n, d.qpos, d.qvel, s.stall_x)
     last_hc = jnp.where(hc, s.step, s.last_hc)
-    on_orbit, accepted = _orbit(w, p, s, d.qpos, d.qvel, phi, last_hc[0], hc[0])
+    on_orbit, accepted = _orbit(w, p, s, d.qpos, d.qvel, phi, last_hc[0])
     new = State(
         qpos=d.qpos, qvel=d.qvel, step=n, phi=phi, phi_hat=phi_hat, in_contact=in_contact, touching=touching,
         anchor=anchor, outcome=code, outcome_step=jnp.where(code != Outcome.WALKING, n, -1).astype(jnp.int32),
