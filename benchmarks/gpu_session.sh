@@ -48,6 +48,19 @@ for stage in "$@"; do
     kernels) run python3 benchmarks/step_kernels.py --batch 1024 --out $W/kernels_default.json
              run python3 benchmarks/step_kernels.py --batch 1024 --set sim.dt_s=0.001 --set sim.contact_damping=implicit \
                --out $W/kernels_implicit.json ;;
+    pkernels) for v in "" "--set sim.dynamics=planar" "--set sim.dynamics=planar --set sim.dt_s=0.001 --set sim.contact_damping=implicit"; do
+                tag=$(echo "$v" | tr -c 'a-z0-9\n' '_' | cut -c1-60)
+                run python3 benchmarks/step_kernels.py --batch 1024 $v --out $W/kernels$tag.json --hlo $W/hlo$tag.txt
+              done ;;
+    praw) mj bench --batches 1 16384 65536 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --out $W/bench_planar_raw.json --quiet ;;
+    pfig5) mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --sweep fig5 --sweep-set engine.accept_on_orbit=true \
+              --sweep-set sim.dynamics=planar --sweep-out $W/fig5_planar --out $W/bench_planar_fig5.json --quiet ;;
+    pfast) mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --set sim.dt_s=0.001 \
+              --set sim.contact_damping=implicit --sweep fig5 --sweep-set engine.accept_on_orbit=true --sweep-set sim.dynamics=planar \
+              --sweep-set sim.dt_s=0.001 --sweep-set sim.contact_damping=implicit --sweep-set engine.host_below=${HOST_BELOW:-64} \
+              --sweep-out $W/fig5_planar_fast --out $W/bench_planar_fast.json --quiet ;;
+    mfig5) mj bench --batches 1 16384 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
+              --sweep-out $W/fig5_mjx --out $W/bench_mjx_fig5.json --quiet ;;
     fasthost) mj sweep fig5 --out $W/fig5_fast_host${HOST_BELOW:-64} --set engine.accept_on_orbit=true --set sim.dt_s=0.001 \
               --set sim.contact_damping=implicit --set engine.host_below=${HOST_BELOW:-64} --quiet ;;
     hostcpu) mj bench --batches 1 --seconds 1 --mujoco-c 0 --cpu-devices 16 --cpu-batch ${CPU_BATCH:-64} \

@@ -2,7 +2,7 @@
 optimized program that launch work on the device (fusions, library calls, copies, loops), the per-step
 latency floor of a small batch being about that count times a launch.
 
-    python benchmarks/step_kernels.py [--batch 1024] [--set KEY=VALUE ...] [--out FILE.json]
+    python benchmarks/step_kernels.py [--batch 1024] [--set KEY=VALUE ...] [--out FILE.json] [--hlo FILE.txt]
 """
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", default=None)
+    ap.add_argument("--hlo", default=None, help="also write the optimized program (text) here")
     a = ap.parse_args(argv)
     cfg = config.load_config(None, dict(config.parse_override(x) for x in a.set))
     w = walker.make_walker(cfg)
@@ -61,7 +62,11 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     compiled = f.lower(p, s).compile()
     t_c = time.perf_counter() - t0
-    c = count(compiled.as_text())
+    text = compiled.as_text()
+    c = count(text)
+    if a.hlo:
+        with open(a.hlo, "w") as fh:
+            fh.write(text)
     f(p, s)  # warm
     n = 200
     t0 = time.perf_counter()

@@ -61,7 +61,7 @@ def raw_row(cfg, batch: int, seconds: float, unroll: int = 1) -> dict:
             "compile_s": info["compile_s"], "run_s": info["run_s"], "steps": n, "dt_s": dt,
             "case_s_decided_per_wall_s": n * dt / info["run_s"],  # raw: every case is stepped to the end
             "peak_bytes": _peak_bytes(), "devices": len(info["devices"]), "jacobian": cfg.sim.jacobian,
-            "contact_damping": cfg.sim.contact_damping, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+            "contact_damping": cfg.sim.contact_damping, "dynamics": cfg.sim.dynamics, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
@@ -80,7 +80,8 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
            "case_s_decided_per_wall_s": float(a["case_s_decided_per_wall_s"]), "steps_computed": int(a["steps_computed"]),
            "batch_sizes": json.loads(a["batch_sizes"]), "peak_bytes": _peak_bytes(),
            "peak_device_bytes": a.get("peak_device_bytes"), "sweep_set": list(overrides),
-           "dt_s": float(a["dt_s"]) if "dt_s" in a else None}
+           "dt_s": float(a["dt_s"]) if "dt_s" in a else None, "dynamics": sw.variants[0].sim.dynamics,
+           "contact_damping": sw.variants[0].sim.contact_damping}
     return row
 
 
@@ -160,7 +161,7 @@ def _fmt(v) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    cols = ["engine", "device", "dtype", "dt_s", "batch", "steps_per_s", "case_s_decided_per_wall_s", "fig5_wall_s",
+    cols = ["engine", "dynamics", "device", "dtype", "dt_s", "batch", "steps_per_s", "case_s_decided_per_wall_s", "fig5_wall_s",
             "compile_s", "peak_bytes", "outcome_agreement"]
     lines = [" | ".join(cols), " | ".join("---" for _ in cols)]
     for r in rows:

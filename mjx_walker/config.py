@@ -196,6 +196,9 @@ class SimConfig:
                                   "0.8 ms) or 'implicit' (backward Euler in velocity, as MuJoCo treats joint "
                                   "viscosity: M + dt (D + C) is factored, C the dampers' J^T c J)",
                                   default="explicit")
+    dynamics: str = choice(("mjx", "planar"), "the rigid-body dynamics: 'mjx' (MJX's kinematics, inertia and bias "
+                           "forces, the reference) or 'planar' (the same equations of the planar tree in closed form, "
+                           "module planar: fewer GPU kernels per step)", default="mjx")
 
 
 @dataclasses.dataclass(frozen=True)

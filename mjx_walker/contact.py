@@ -22,7 +22,7 @@ other touchdowns are spurious (chatter, swing scuffing).
 
 from __future__ import annotations
 
-from ._xp import namespace
+from ._xp import namespace, usum
 
 
 def point_forces(x, z, vx, vz, anchor, touching_prev, kx, cx, kz, cz, mu=0.0):
@@ -91,6 +91,7 @@ def damping_matrix(jac, wx, wz):
       jac: (2, 4, nv, 3) translational Jacobians of the sole points.
       wx, wz: (2, 4) damping per point direction (N s/m) of :func:`damper_weights`.
     """
-    xp = namespace(jac, wx)
     jx, jz = jac[..., 0], jac[..., 2]
-    return xp.einsum("fpv,fpw,fp->vw", jx, jx, wx) + xp.einsum("fpv,fpw,fp->vw", jz, jz, wz)
+    per_point = (jx[..., :, None] * jx[..., None, :] * wx[..., None, None]
+                 + jz[..., :, None] * jz[..., None, :] * wz[..., None, None])
+    return usum(usum(per_point, 1), 0)  # over points, then feet

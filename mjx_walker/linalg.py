@@ -16,25 +16,24 @@ def cho_solve_small(a, b):
     Cholesky A = L L^T column by column, then forward and back substitution.
     """
     n = a.shape[-1]
-    cols = []  # columns of L
-    for j in range(n):
+    cols, inv = [], []  # columns of L, 1 / L_jj (one division per column: divisions and square roots
+    for j in range(n):  # are the costly element-wise operations that break fusions)
         s = a[:, j]
         for k in range(j):
             s = s - cols[k] * cols[k][j]
-        d = jnp.sqrt(s[j])
-        col = jnp.where(jnp.arange(n) >= j, s / d, 0.0)
-        cols.append(col)
-    L = jnp.stack(cols, axis=1)
+        r = 1.0 / jnp.sqrt(s[j])
+        cols.append(jnp.where(jnp.arange(n) >= j, s * r, 0.0))
+        inv.append(r)
     y = []
     for i in range(n):  # L y = b
         acc = b[i]
         for k in range(i):
-            acc = acc - L[i, k] * y[k]
-        y.append(acc / L[i, i])
+            acc = acc - cols[k][i] * y[k]
+        y.append(acc * inv[i])
     x = [None] * n
     for i in reversed(range(n)):  # L^T x = y
         acc = y[i]
         for k in range(i + 1, n):
-            acc = acc - L[k, i] * x[k]
-        x[i] = acc / L[i, i]
+            acc = acc - cols[i][k] * x[k]
+        x[i] = acc * inv[i]
     return jnp.stack(x)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._xp import namespace
+from ._xp import namespace, usum
 
 from .config import MUSCLES, WalkerConfig
 SIGN = np.array([-1.0 if m in ("IL", "VA", "TA", "RF") else 1.0 for m in MUSCLES])
@@ -32,12 +32,12 @@ def length(theta, l_bar, arms, theta_bar):
     Returns:
       (..., 9) muscle lengths, m.
     """
-    return l_bar + SIGN * ((theta - theta_bar)[..., None, :] * arms).sum(-1)
+    return l_bar + SIGN * usum((theta - theta_bar)[..., None, :] * arms, -1)
 
 
 def velocity(theta_dot, arms):
     """dL_m/dt from eq. (1) with constant arms: (..., 3) rad/s -> (..., 9) m/s."""
-    return SIGN * (theta_dot[..., None, :] * arms).sum(-1)
+    return SIGN * usum(theta_dot[..., None, :] * arms, -1)
 
 
 def force_length(xi):
@@ -70,7 +70,7 @@ def force(a, L, L_dot, f_max, l_bar, k_pe, c_pd, v_max):
 
 def joint_torque(F, arms):
     """Joint torques of eq. (3): tau^j = sum_m -sign_m M_m^j F_m. (..., 9) N -> (..., 3) N m."""
-    return -((SIGN * F)[..., :, None] * arms).sum(-2)
+    return -usum((SIGN * F)[..., :, None] * arms, -2)
 
 
 def ankle_gains(cfg: WalkerConfig) -> dict[str, float]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._xp import namespace
+from ._xp import namespace, uall, umax, uany, usum
 
 from .state import Outcome, WalkerParams
 
@@ -20,8 +20,8 @@ def check(w, p: WalkerParams, step, qpos, qvel, stall_x):
     """(outcome code, new stall_x) after the state at ``step`` (int32 scalar code)."""
     idx = w.index
     xp = namespace(qpos, qvel, step)
-    finite = xp.all(xp.isfinite(qpos)) & xp.all(xp.isfinite(qvel))
-    unstable = ~finite | xp.any(xp.abs(qvel) > p.max_abs_qvel)
+    finite = uall(xp.isfinite(qpos)) & uall(xp.isfinite(qvel))
+    unstable = ~finite | uany(xp.abs(qvel) > p.max_abs_qvel)
     outcome = xp.asarray(Outcome.WALKING, np.int32)
     if idx.has_root:
         x, hip_z, pitch = qpos[idx.root_qpos[0]], qpos[idx.root_qpos[1]], qpos[idx.root_qpos[2]]
@@ -55,10 +55,10 @@ def orbit_distance(qpos, qvel, phi, ref_q, ref_v, ref_phi, scale):
 
     x = rel(qpos, qvel, phi)
     r = [jnp.zeros_like(x)] + [rel(ref_q[k], ref_v[k], ref_phi[k]) for k in range(1, ref_q.shape[0])]
-    best = jnp.max(jnp.abs(x))  # to the first reference state itself
+    best = umax(jnp.abs(x))  # to the first reference state itself
     for k in range(ref_q.shape[0] - 1):
         a, b = r[k], r[k + 1]
         ab = b - a
-        t = jnp.clip(jnp.dot(x - a, ab) / jnp.maximum(jnp.dot(ab, ab), 1e-30), 0.0, 1.0)
-        best = jnp.minimum(best, jnp.max(jnp.abs(x - a - t * ab)))
+        t = jnp.clip(usum((x - a) * ab) / jnp.maximum(usum(ab * ab), 1e-30), 0.0, 1.0)
+        best = jnp.minimum(best, umax(jnp.abs(x - a - t * ab)))
     return best

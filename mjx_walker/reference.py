@@ -25,6 +25,7 @@ from importlib import resources
 import numpy as np
 
 from .config import ReferenceConfig
+from ._xp import usum
 
 HC_FRAME, NEXT_HC_FRAME, TO_FRAME = 28, 97, 70
 """Winter Appendix A events: right heel contact, next right heel contact, right toe-off."""
@@ -110,8 +111,8 @@ def desired_angles(coef, offset, scale, shift_rad, phi, xp=np):
     kp = ph[..., None, :] * k[:, None]  # (..., n, 3)
     c, s = xp.cos(kp), xp.sin(kp)
     a, b = coef[1:n + 1], coef[n + 1:]
-    osc = (c * a).sum(-2) + (s * b).sum(-2)
-    dosc = (-s * k[:, None] * a).sum(-2) + (c * k[:, None] * b).sum(-2)
+    osc = usum(c * a, -2) + usum(s * b, -2)
+    dosc = usum(-s * k[:, None] * a, -2) + usum(c * k[:, None] * b, -2)
     return coef[0] + offset + scale * osc, scale * dosc
 
 

@@ -1,6 +1,8 @@
 """The step: one dt of one case, as a list of small pure stages (paper Secs. 2-3).
 
-1. ``_position``: MJX kinematics, COM quantities and the joint-space inertia at the current qpos;
+1. ``_position``: MJX kinematics, COM quantities and the joint-space inertia at the current qpos
+   (with ``sim.dynamics = "planar"``: the same quantities, bias and passive forces included, in
+   closed form, ``planar``);
 2. ``_ground``: spring-damper forces at the 8 sole points (Sec. 2.1, ``contact``), foot contact
    with hysteresis, touchdown / lift-off / heel-contact events;
 3. rhythm generator: oscillator phases (eqs. 4, 6, 7; ``oscillators``), the reset mode a per-case
@@ -23,12 +25,15 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import contact, delays, linalg, muscles, oscillators, outcome, push, walker
+from . import contact, delays, linalg, muscles, oscillators, outcome, planar, push, walker
 from ._mjx import mjx
+from ._xp import usum
 from .state import Outcome, State, WalkerParams, done
 
 
 def _position(w: walker.Walker, s: State):
+    if w.planar is not None:  # the same quantities in closed form (sim.dynamics = "planar")
+        return planar.position(w.planar, s.qpos, s.qvel)
     m = w.mjx_model
     d = walker.data_of(w, s.qpos, s.qvel)
     d = mjx.kinematics(m, d)
@@ -40,15 +45,15 @@ def _ground(w: walker.Walker, p: WalkerParams, s: State, d):
     """Sole-point forces as generalized forces, and the foot-contact bookkeeping."""
     pts = walker.sole_points_world(w, p, d)
     jac = walker.sole_jacobians(w, d, pts)
-    vel = jnp.einsum("fpvi,v->fpi", jac, s.qvel)
+    vel = usum(jac * s.qvel[:, None], -2)
     fx, fz, anchor, touching = contact.point_forces(pts[..., 0], pts[..., 2], vel[..., 0], vel[..., 2],
                                                     s.anchor, s.touching, p.kx, p.cx, p.kz, p.cz, p.mu)
     force = jnp.stack([fx, jnp.zeros_like(fx), fz], axis=-1)
-    qfrc = jnp.einsum("fpvi,fpi->v", jac, force)
-    foot_fz = fz.sum(-1)
+    qfrc = usum(usum(usum(jac * force[..., None, :], -1), 1), 0)
+    foot_fz = usum(fz)
     in_contact, touchdown, liftoff = contact.foot_contact(foot_fz, s.in_contact, p.contact_on, p.contact_off)
     hc = contact.heel_contact(touchdown, s.last_liftoff, s.step, p.min_swing)
-    grf = jnp.stack([fx.sum(-1), foot_fz], axis=-1)
+    grf = jnp.stack([usum(fx), foot_fz], axis=-1)
     dampers = (jac, *contact.damper_weights(fx, fz, touching, p.cx, p.cz, p.mu)) if w.implicit_contact else None
     return qfrc, grf, anchor, touching, in_contact, touchdown, liftoff, hc, dampers
 
@@ -74,6 +79,11 @@ def _integrate(w: walker.Walker, d, qfrc, dampers=None):
     the ground dampers' C = J^T c J made implicit beside the joint viscosity D, (M + dt (D + C)) qacc = f,
     so the damper forces act at the end-of-step velocity."""
     m = w.mjx_model
+    damping = jnp.diag(jnp.asarray(w.mj_model.dof_damping, d.qvel.dtype))
+    if w.planar is not None:  # bias and passive forces came with the position stage
+        f = d.qfrc_passive - d.qfrc_bias + qfrc
+        damp = damping if dampers is None else damping + contact.damping_matrix(*dampers)
+        return walker.advance(w, d, linalg.cho_solve_small(d.mass + w.dt * damp, f))
     d = d.replace(qfrc_applied=qfrc)
     d = mjx.com_vel(m, d)
     d = mjx.passive(m, d)
@@ -82,7 +92,7 @@ def _integrate(w: walker.Walker, d, qfrc, dampers=None):
     if dampers is None:
         return mjx.euler(m, d)
     damp = contact.damping_matrix(*dampers)
-    a = walker.full_mass(w, d) + w.dt * (jnp.diag(jnp.asarray(w.mj_model.dof_damping, d.qvel.dtype)) + damp)
+    a = walker.full_mass(w, d) + w.dt * (damping + damp)
     qacc = linalg.cho_solve_small(a, d.qfrc_smooth)
     return walker.advance(w, d, qacc)
 
@@ -93,8 +103,8 @@ def _tally(w: walker.Walker, p: WalkerParams, s: State, d, hc_right):
     hat_z = d.xipos[w.index.hat_body, 2]
     k = t.hc_after.shape[0]
     count = hc_right & after
-    slot = jnp.minimum(t.n_hc_after, k - 1)
-    hc_after = jnp.where(count & (t.n_hc_after < k), t.hc_after.at[slot].set(s.step), t.hc_after)
+    write = count & (jnp.arange(k) == t.n_hc_after)  # the next free slot (none once all k are used)
+    hc_after = jnp.where(write, s.step, t.hc_after)
     recent = jnp.where(hc_right, jnp.concatenate([t.hc_recent[1:], s.step[None]]), t.hc_recent)
     return t.replace(min_hat_z=jnp.where(after, jnp.minimum(t.min_hat_z, hat_z), t.min_hat_z),
                      hc_after=hc_after, n_hc_after=t.n_hc_after + count, hc_recent=recent)
@@ -134,12 +144,12 @@ def step(w: walker.Walker, p: WalkerParams, s: State) -> State:
 
     # Pattern formation and muscles (eqs. 1-3, 5), driven by the phases at the start of the step.
     act, tau, history = _muscles(w, p, s, s.history.replace(events=events), stop)
-    qfrc = qfrc.at[jnp.array(idx.leg_dof)].add(tau.reshape(6)) + push.generalized_force(w, p, s, d)
+    qfrc = walker.put_add(qfrc, idx.leg_dof, tau.reshape(6)) + push.generalized_force(w, p, s, d)
     d = _integrate(w, d, qfrc, dampers)
     if dampers is not None:  # record the ground force the step applied: its dampers at the new velocity
         jac, wx, wz = dampers
-        dv = jnp.einsum("fpvi,v->fpi", jac, d.qvel - s.qvel)
-        grf = grf - jnp.stack([(wx * dv[..., 0]).sum(-1), (wz * dv[..., 2]).sum(-1)], axis=-1)
+        dv = usum(jac * (d.qvel - s.qvel)[:, None], -2)
+        grf = grf - jnp.stack([usum(wx * dv[..., 0]), usum(wz * dv[..., 2])], axis=-1)
 
     n = s.step + 1
     code, stall_x = outcome.check(w, p, n, d.qpos, d.qvel, s.stall_x)

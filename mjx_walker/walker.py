@@ -19,9 +19,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from . import body, controller, muscles, oscillators, reference
+from . import body, controller, muscles, oscillators, planar, reference
 from ._mjx import mjx
-from ._xp import namespace
+from ._xp import namespace, usum
 from .config import MUSCLES, ConfigError, WalkerConfig, steps_of
 from .state import NO_STEP, TALLY_CONTACTS, TALLY_RECENT, History, Outcome, State, Tally, WalkerParams, reset_mode_code
 
@@ -52,6 +52,8 @@ class Walker:
     """The config sections this model was built from (``body.model_key``)."""
     implicit_contact: bool = False
     """Ground dampers implicit in the Euler step (``sim.contact_damping = "implicit"``)."""
+    planar: planar.Tree | None = None
+    """The closed-form planar dynamics (``sim.dynamics = "planar"``); None: MJX's."""
 
     def __hash__(self) -> int:
         return id(self)
@@ -80,7 +82,8 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
     return Walker(mj_model=mj, mjx_model=m, index=idx, dt=float(mj.opt.timestep), fixed_trunk=fixed_trunk,
                   foot_dof_mask=mask, hat_dof_mask=hat_mask, template=mjx.make_data(m),
                   hat_length=cfg.body.hat_length_m, history=hist, key=body.model_key(cfg),
-                  implicit_contact=cfg.sim.contact_damping == "implicit")
+                  implicit_contact=cfg.sim.contact_damping == "implicit",
+                  planar=planar.tree(mj) if cfg.sim.dynamics == "planar" else None)
 
 
 def native_dtype():
@@ -151,13 +154,31 @@ def with_reset(p: WalkerParams, reset: str | int, start_step: int) -> WalkerPara
 # geometry (on an mjx.Data after kinematics / com_pos)
 # ------------------------------------------------------------------------------------------------
 
+def take(x, idx: tuple[int, ...]):
+    """``x[idx]`` along the first axis for static indices, as a slice where they are contiguous (a gather
+    would launch a kernel of its own on a GPU) or a stack of static slices."""
+    idx = tuple(int(i) for i in idx)
+    if idx == tuple(range(idx[0], idx[0] + len(idx))):
+        return x[idx[0]:idx[0] + len(idx)]
+    return jnp.stack([x[i] for i in idx])
+
+
+def put_add(x, idx: tuple[int, ...], v):
+    """``x.at[idx].add(v)`` for a vector ``x`` and static distinct indices, without a scatter."""
+    pos = {int(i): k for k, i in enumerate(idx)}
+    return jnp.stack([x[i] + v[pos[i]] if i in pos else x[i] for i in range(x.shape[0])])
+
+
 def data_of(w: Walker, qpos, qvel):
     """An ``mjx.Data`` holding ``qpos``/``qvel``, every derived field still to be computed."""
     return w.template.replace(qpos=qpos, qvel=qvel)
 
 
 def full_mass(w: Walker, d) -> jax.Array:
-    """(nv, nv) dense joint-space inertia M (needs ``mjx.crb``; either storage of ``sim.jacobian``)."""
+    """(nv, nv) dense joint-space inertia M (needs ``mjx.crb``; either storage of ``sim.jacobian``), or a
+    ``planar.Kin``'s."""
+    if isinstance(d, planar.Kin):
+        return d.mass
     return mjx.full_m(w.mjx_model, d)
 
 
@@ -170,14 +191,17 @@ def advance(w: Walker, d, qacc):
 
 def sole_points_world(w: Walker, p: WalkerParams, d) -> jax.Array:
     """(2, 4, 3) world positions of the sole points (needs kinematics)."""
-    fb = jnp.array(w.index.foot_body)
-    pos, mat = d.xpos[fb], d.xmat[fb]
-    return pos[:, None, :] + jnp.einsum("fij,pj->fpi", mat, p.sole_points)
+    fb = w.index.foot_body
+    pos, mat = take(d.xpos, fb), take(d.xmat, fb)
+    return pos[:, None, :] + usum(mat[:, None, :, :] * p.sole_points[None, :, None, :], -1)
 
 
 def point_jacobian(w: Walker, d, pts, mask) -> jax.Array:
     """Translational Jacobians (..., nv, 3) of world points ``pts`` (..., 3) fixed to a body whose
-    ancestor dofs are ``mask`` (..., nv) (as ``mjx.jac``, with static masks; needs com_pos)."""
+    ancestor dofs are ``mask`` (..., nv) (as ``mjx.jac``, with static masks; needs com_pos), from an
+    ``mjx.Data`` or a ``planar.Kin``."""
+    if isinstance(d, planar.Kin):
+        return planar.point_jacobian(w.planar, d, pts, mask)
     com = d.subtree_com[w.mj_model.body_rootid[w.index.hat_body]]  # every body hangs from the one root
     off = pts - com
     ang, lin = d.cdof[:, :3], d.cdof[:, 3:]  # (nv, 3)
@@ -193,8 +217,8 @@ def sole_jacobians(w: Walker, d, pts) -> jax.Array:
 
 def leg_angles(w: Walker, qpos, qvel) -> tuple[jax.Array, jax.Array]:
     """Joint angles and rates of both legs, (2, 3) each (right, left; hip, knee, ankle)."""
-    qp = qpos[jnp.array(w.index.leg_qpos)].reshape(2, 3)
-    qv = qvel[jnp.array(w.index.leg_dof)].reshape(2, 3)
+    qp = take(qpos, w.index.leg_qpos).reshape(2, 3)
+    qv = take(qvel, w.index.leg_dof).reshape(2, 3)
     return qp, qv
 
 

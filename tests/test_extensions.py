@@ -62,11 +62,13 @@ def delay_runs():
     return _run(cfg0, [base0]), _run(cfg, cases)
 
 
-def test_zero_delays_leave_the_step_unchanged_bit_for_bit(delay_runs):
+def test_zero_delays_leave_the_step_unchanged(delay_runs):
+    """To rounding, not bit for bit: the history buffer changes how XLA fuses the step, and with it where
+    multiply-adds are contracted (about 1e-14 in qvel after 0.3 s); a delay of one step moves it by 1e-6."""
     none, with_buffer = delay_runs
     for a, b in ((none.qpos[0], with_buffer.qpos[0]), (none.qvel[0], with_buffer.qvel[0]),
                  (none.phi[0], with_buffer.phi[0]), (none.act[0], with_buffer.act[0])):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-11)
 
 
 def test_per_case_delays_change_behaviour_inside_one_batch(delay_runs):
