@@ -398,40 +398,43 @@ def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
         for m in range(n_modes):
             for ti, pct in enumerate(spec.timing_pct):
                 onset[v, m, ti] = int(round(pct / 100.0 * T[v, m] / dt))
-    cases_p, steady_row, onsets, pushes = [], [], [], []
-    for v, m, ti, fi, di in itertools.product(range(n_var), range(n_modes), range(len(spec.timing_pct)),
-                                              range(len(spec.magnitude_N)), range(n_dur)):
-        start = int(snap_step[v, m]) + int(onset[v, m, ti])
-        dur = sw.push_axes[0].values[di] if sw.push_axes else sw.durations[sw.variant_index[v][0]]
-        nsteps = steps_of("push duration", dur, dt)
-        row = v * n_modes + m
-        cases_p.append(base[v].replace(
-            reset_mode=np.int32(RESET_MODES.index(spec.modes[m])), reset_start=np.int32(0),
-            push_force=np.asarray(spec.magnitude_N[fi] * sw.magnitude_scale[sw.variant_index[v][0]],
-                                  base[v].push_force.dtype), push_start=np.int32(start),
-            push_steps=np.int32(nsteps), stop_step=np.int32(start + horizon),
-            orbit_q=snap_q[row].astype(base[v].orbit_q.dtype), orbit_v=snap_v[row].astype(base[v].orbit_v.dtype),
-            orbit_phi=snap_phi[row].astype(base[v].orbit_phi.dtype), orbit_scale=orbit_scale,
-            orbit_strides=orbit_strides, orbit_lag=orbit_lag))
-        steady_row.append(v * n_modes + m)
-        onsets.append(onset[v, m, ti])
-        pushes.append(nsteps)
-    n_grid = len(cases_p)
+    # One parameter row per (variant, mode), then every case as a gather of its row with its own push
+    # (vectorised: a 16,000-case grid is built in milliseconds, not one dataclass copy per case).
+    def mode_row(v, m, **kw):
+        return base[v].replace(reset_mode=np.int32(RESET_MODES.index(spec.modes[m])), reset_start=np.int32(0), **kw)
+    vm = list(itertools.product(range(n_var), range(n_modes)))
+    pushed_rows = engine.batch([mode_row(
+        v, m, orbit_q=snap_q[v * n_modes + m].astype(base[v].orbit_q.dtype),
+        orbit_v=snap_v[v * n_modes + m].astype(base[v].orbit_v.dtype),
+        orbit_phi=snap_phi[v * n_modes + m].astype(base[v].orbit_phi.dtype), orbit_scale=orbit_scale,
+        orbit_strides=orbit_strides, orbit_lag=orbit_lag) for v, m in vm])
+    control_rows = engine.batch([mode_row(v, m) for v, m in vm])  # controls: no early acceptance
+    idx = np.indices((n_var, n_modes, len(spec.timing_pct), len(spec.magnitude_N), n_dur)).reshape(5, -1)
+    v_, m_, ti_, fi_, di_ = idx
+    grid_row = v_ * n_modes + m_
+    first = np.array([sw.variant_index[v][0] for v in range(n_var)])
+    if sw.push_axes:
+        dur_steps = np.array([steps_of("push duration", d, dt) for d in sw.push_axes[0].values])[di_]
+    else:
+        dur_steps = np.array([steps_of("push duration", sw.durations[f], dt) for f in first])[v_]
+    start = snap_step[v_, m_].astype(np.int64) + onset[v_, m_, ti_]
+    force_dtype = base[0].push_force.dtype
+    grid_p = jax.tree_util.tree_map(lambda x: np.asarray(x)[grid_row], pushed_rows).replace(
+        push_force=(np.asarray(spec.magnitude_N)[fi_] * np.asarray(sw.magnitude_scale)[first[v_]]).astype(force_dtype),
+        push_start=start.astype(np.int32), push_steps=dur_steps.astype(np.int32),
+        stop_step=(start + horizon).astype(np.int32))
+    n_grid = grid_row.size
     max_onset = onset.max(axis=2)
-    for v in range(n_var):
-        for m in range(n_modes):
-            start = int(snap_step[v, m]) + int(max_onset[v, m])
-            cases_p.append(base[v].replace(
-                reset_mode=np.int32(RESET_MODES.index(spec.modes[m])), reset_start=np.int32(0),
-                push_force=np.asarray(0.0, base[v].push_force.dtype), push_start=np.int32(start),
-                push_steps=np.int32(0), stop_step=np.int32(start + horizon)))
-            steady_row.append(v * n_modes + m)
-            onsets.append(max_onset[v, m])
-            pushes.append(0)
-    steady_row = np.asarray(steady_row)
+    cv, cm = np.array([v for v, _ in vm]), np.array([m for _, m in vm])
+    c_start = snap_step[cv, cm].astype(np.int64) + max_onset[cv, cm]
+    ctrl_p = control_rows.replace(push_force=np.zeros(len(vm), force_dtype), push_start=c_start.astype(np.int32),
+                                  push_steps=np.zeros(len(vm), np.int32), stop_step=(c_start + horizon).astype(np.int32))
+    steady_row = np.concatenate([grid_row, np.arange(len(vm))])
+    onsets = np.concatenate([onset[v_, m_, ti_], max_onset[cv, cm]])
+    pushes = np.concatenate([dur_steps, np.zeros(len(vm), np.int64)])
     per_variant_mode = len(spec.timing_pct) * len(spec.magnitude_N) * n_dur
     control_of = n_grid + np.arange(n_grid) // per_variant_mode
-    p = engine.batch(cases_p)
+    p = jax.tree_util.tree_map(lambda a, b: np.concatenate([a, b]), grid_p, ctrl_p)
     s = steady_mod.take(st, steady_row)
     return Cases(p=p, s=s, grid_shape=sw.shape, n_grid=n_grid, control_of=control_of, steady_of=steady_row,
                  onset_steps=np.asarray(onsets), push_steps=np.asarray(pushes), horizon_steps=horizon)
@@ -507,7 +510,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         finally:
             bar.close()
         info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
-                    steady_wall_s=st.wall_s, peak_bytes=engine.peak_device_bytes())
+                    steady_wall_s=st.wall_s, steady_compile_s=(st.info or {}).get("compile_s", np.nan),
+                    peak_bytes=engine.peak_device_bytes())
         ds = results.build(sw, st, cases, res.state, info, fp)
         if sw.spec.method == "bisect":
             results.save(ds, grid_file)

@@ -103,3 +103,9 @@ def test_dynamics_is_a_validated_compiled_model_choice():
     assert a.sim.dynamics == "mjx"
     from mjx_walker import body
     assert body.model_key(a) != body.model_key(b) and body.is_model_key("sim.dynamics")
+
+
+def test_bench_rows_name_the_dynamics():
+    from mjx_walker import bench
+    row = bench.raw_row(config.load_config(None, {"sim.dynamics": "planar"}), 2, 0.01)
+    assert row["dynamics"] == "planar" and row["steps"] == 2 * 20 and row["steps_per_s"] > 0

@@ -176,7 +176,12 @@ def test_cases_start_from_their_modes_steady_state(smoke):
         assert int(p.push_steps[i]) == round(0.1 / sw.dt)
         assert int(p.stop_step[i]) == int(p.push_start[i]) + round(sw.spec.horizon_s / sw.dt)
         np.testing.assert_array_equal(cases.s.qpos[i], st.state.qpos[row])
-    assert np.all(p.push_force[cases.n_grid:] == 0)
+        assert float(p.push_force[i]) == sw.spec.magnitude_N[i % len(sw.spec.magnitude_N)]
+        for k in range(3):  # the orbit around the comparison point, of the case's own (variant, mode)
+            np.testing.assert_array_equal(p.orbit_q[i][k], np.asarray(st.orbit_state[k].qpos)[row])
+    assert np.all(p.push_force[cases.n_grid:] == 0) and np.all(p.push_steps[cases.n_grid:] == 0)
+    assert np.all(p.orbit_strides[cases.n_grid:] == 0)  # a control is never accepted early
+    assert np.all(p.orbit_strides[:cases.n_grid] == (sw.spec.acceptance.strides if sw.spec.engine.accept_on_orbit else 0))
     assert np.allclose(ds["onset_pct"].sel(timing_pct=50.0).values, 50.0, atol=0.1)
 
 
