@@ -84,6 +84,18 @@ def tree(mj: mujoco.MjModel) -> Tree:
         bad("a joint is not at its body's origin")
     if np.any(mj.dof_frictionloss != 0) or np.any(mj.jnt_stiffness != 0):
         bad("joint friction loss or stiffness is not modelled")
+    if np.any(mj.qpos0 != 0):
+        bad("a joint has a reference position (ref, qpos0 != 0)")
+    off = mujoco.mjtDisableBit
+    for flag in ("mjDSBL_GRAVITY", "mjDSBL_SPRING", "mjDSBL_DAMPER", "mjDSBL_EULERDAMP"):
+        if mj.opt.disableflags & int(getattr(off, flag)):
+            bad(f"option flag {flag} is set (gravity, springs, dampers and the implicit damper are modelled on)")
+    if np.any(mj.body_gravcomp != 0):
+        bad("a body has gravity compensation")
+    if mj.opt.density > 0 or mj.opt.viscosity > 0:
+        bad("fluid forces (density, viscosity) are not modelled")
+    if mj.ntendon or mj.nu or mj.neq:
+        bad("tendons, actuators and equality constraints are not modelled")
     if abs(mj.opt.gravity[1]) > 0:
         bad("gravity has a y component")
     joints: list[list[tuple[int, str, float, float]]] = [[] for _ in range(mj.nbody)]

@@ -158,6 +158,8 @@ def take(x, idx: tuple[int, ...]):
     """``x[idx]`` along the first axis for static indices, as a slice where they are contiguous (a gather
     would launch a kernel of its own on a GPU) or a stack of static slices."""
     idx = tuple(int(i) for i in idx)
+    if not idx or min(idx) < 0:
+        raise ValueError(f"take: indices must be non-negative and not empty, got {idx}")
     if idx == tuple(range(idx[0], idx[0] + len(idx))):
         return x[idx[0]:idx[0] + len(idx)]
     return jnp.stack([x[i] for i in idx])
@@ -166,6 +168,8 @@ def take(x, idx: tuple[int, ...]):
 def put_add(x, idx: tuple[int, ...], v):
     """``x.at[idx].add(v)`` for a vector ``x`` and static distinct indices, without a scatter."""
     pos = {int(i): k for k, i in enumerate(idx)}
+    if len(pos) != len(idx) or min(pos) < 0:
+        raise ValueError(f"put_add: indices must be distinct and non-negative, got {tuple(idx)}")
     return jnp.stack([x[i] + v[pos[i]] if i in pos else x[i] for i in range(x.shape[0])])
 
 

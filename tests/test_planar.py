@@ -96,6 +96,69 @@ def test_a_model_that_is_not_planar_is_refused(joint, quat, what):
     planar.tree(_model('<joint type="hinge" axis="0 1 0"/>'))  # the planar one is accepted
 
 
+GENERAL_TREE = """<mujoco><compiler angle="radian"/><option gravity="0.5 0 -9.81"/><worldbody>
+  <body pos="0.1 0.2 1">
+    <inertial pos="0.05 0 0.1" mass="2" diaginertia="0.1 0.2 0.3"/>
+    <joint type="slide" armature="0.1" damping="0.7" axis="1 0 0"/>
+    <joint type="slide" damping="0.2" axis="0.6 0 0.8"/>
+    <joint damping="0.1" axis="0 -1 0"/>
+    <body pos="0.3 0.15 -0.2">
+      <inertial pos="0.1 0 -0.2" mass="1.5" diaginertia="0.05 0.07 0.09"/>
+      <joint damping="0.3" armature="0.05" axis="0 1 0"/>
+      <joint type="slide" damping="0.4" axis="0 0 1"/>
+      <body pos="0 -0.1 -0.4">
+        <inertial pos="0.2 0 0.05" mass="0.7" diaginertia="0.01 0.03 0.02"/>
+        <joint axis="0 1 0"/>
+        <joint type="slide" axis="1 0 0"/>
+        <joint axis="0 -1 0"/>
+      </body>
+    </body>
+    <body pos="-0.2 0 0.1"><inertial pos="0.1 0 0.1" mass="0.3" diaginertia="0.01 0.02 0.03"/></body>
+  </body></worldbody></mujoco>"""
+"""Beyond the walker: oblique and nested slides, slides after hinges in one body, both hinge signs,
+y offsets at several depths, armature and damping on slides, gravity with an x component."""
+
+
+def test_a_general_planar_tree_equals_mujoco_c():
+    m = mujoco.MjModel.from_xml_string(GENERAL_TREE)
+    t = planar.tree(m)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        d.qpos[:], d.qvel[:] = rng.normal(0, 0.8, m.nq), rng.normal(0, 2.0, m.nv)
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        k = planar.position(t, jnp.asarray(d.qpos), jnp.asarray(d.qvel))
+        for name, a, b in (("M", k.mass, M), ("bias", k.qfrc_bias, d.qfrc_bias), ("passive", k.qfrc_passive,
+                           d.qfrc_passive), ("xpos", k.xpos, d.xpos), ("xipos", k.xipos, d.xipos),
+                           ("xmat", k.xmat, d.xmat.reshape(-1, 3, 3))):
+            np.testing.assert_allclose(np.asarray(a), b, atol=1e-12, err_msg=name)
+        for b in range(1, m.nbody):
+            p = d.xipos[b] + np.array([0.1, 0.0, 0.05])
+            ref = np.zeros((3, m.nv))
+            mujoco.mj_jac(m, d, ref, None, p, b)
+            np.testing.assert_allclose(np.asarray(planar.point_jacobian(t, k, jnp.asarray(p), t.moves[b])).T, ref,
+                                       atol=1e-12, err_msg=f"jacobian of body {b}")
+
+
+@pytest.mark.parametrize("change, what", [
+    (lambda m: m.qpos0.__setitem__(2, 0.4), "reference position"),
+    (lambda m: setattr(m.opt, "disableflags", m.opt.disableflags | mujoco.mjtDisableBit.mjDSBL_GRAVITY), "GRAVITY"),
+    (lambda m: setattr(m.opt, "disableflags", m.opt.disableflags | mujoco.mjtDisableBit.mjDSBL_DAMPER), "DAMPER"),
+    (lambda m: setattr(m.opt, "disableflags", m.opt.disableflags | mujoco.mjtDisableBit.mjDSBL_SPRING), "SPRING"),
+    (lambda m: setattr(m.opt, "disableflags", m.opt.disableflags | mujoco.mjtDisableBit.mjDSBL_EULERDAMP),
+     "EULERDAMP"),
+    (lambda m: m.body_gravcomp.__setitem__(2, 1.0), "gravity compensation"),
+    (lambda m: setattr(m.opt, "density", 1.2), "fluid"),
+])
+def test_model_features_planar_does_not_model_are_refused(change, what):
+    m = mujoco.MjModel.from_xml_string(GENERAL_TREE)
+    change(m)
+    with pytest.raises(ValueError, match=f"sim.dynamics = 'planar'.*{what}"):
+        planar.tree(m)
+
+
 def test_dynamics_is_a_validated_compiled_model_choice():
     with pytest.raises(config.ConfigError, match="sim.dynamics"):
         config.load_config(None, {"sim.dynamics": "warp"})
