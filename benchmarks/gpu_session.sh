@@ -59,6 +59,14 @@ for stage in "$@"; do
               --set sim.contact_damping=implicit --sweep fig5 --sweep-set engine.accept_on_orbit=true --sweep-set sim.dynamics=planar \
               --sweep-set sim.dt_s=0.001 --sweep-set sim.contact_damping=implicit --sweep-set engine.host_below=${HOST_BELOW:-64} \
               --sweep-out $W/fig5_planar_fast --out $W/bench_planar_fast.json --quiet ;;
+    pwarm) for i in 1 2; do  # the second run finds the first's programs in the persistent cache
+              mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --sweep fig5 \
+                --sweep-set engine.accept_on_orbit=true --sweep-set sim.dynamics=planar --sweep-set engine.host_below=${HOST_BELOW:-0} \
+                --sweep-out $W/fig5_planar_warm$i --out $W/bench_planar_warm$i.json --quiet; done ;;
+    punroll) for u in 4 8; do mj bench --batches 1 2048 16384 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --unroll $u \
+              --out $W/bench_planar_unroll$u.json --quiet; done ;;
+    pgraphs) XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
+              mj bench --batches 1 2048 16384 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --out $W/bench_planar_graphs.json --quiet ;;
     mfig5) mj bench --batches 1 16384 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-out $W/fig5_mjx --out $W/bench_mjx_fig5.json --quiet ;;
     fasthost) mj sweep fig5 --out $W/fig5_fast_host${HOST_BELOW:-64} --set engine.accept_on_orbit=true --set sim.dt_s=0.001 \
