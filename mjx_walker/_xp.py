@@ -37,8 +37,10 @@ def umax(x, axis: int = -1):
 
 
 def uall(x, axis: int = -1):
+    """Logical and over a small static axis (``fold``)."""
     return fold(lambda a, b: a & b, x, axis)
 
 
 def uany(x, axis: int = -1):
+    """Logical or over a small static axis (``fold``)."""
     return fold(lambda a, b: a | b, x, axis)

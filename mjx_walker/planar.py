@@ -59,6 +59,8 @@ class Tree:
     gravity: tuple[float, float]
     y: tuple[float, ...]
     """Each body's constant y (m): motion in x-z does not change it."""
+    sign: np.ndarray
+    """(nv,) each hinge's sign (0 for a slide)."""
 
     def __hash__(self) -> int:
         return id(self)
@@ -126,13 +128,18 @@ def tree(mj: mujoco.MjModel) -> Tree:
         y[b] = y[int(mj.body_parentid[b])] + float(mj.body_pos[b, 1])
     if np.any(mj.body_ipos[:, 1] != 0):
         bad("a centre of mass is off its body's x-z plane")
+    sign = np.zeros(mj.nv)
+    for js in joints:
+        for d, kind, a, _ in js:
+            if kind == "hinge":
+                sign[d] = a
     return Tree(parent=tuple(int(v) for v in mj.body_parentid),
                 pos=tuple((float(p[0]), float(p[2])) for p in mj.body_pos),
                 ipos=tuple((float(p[0]), float(p[2])) for p in mj.body_ipos),
                 mass=tuple(float(v) for v in mj.body_mass), inertia=tuple(inertia),
                 joints=tuple(tuple(j) for j in joints), moves=moves,
                 armature=tuple(float(v) for v in mj.dof_armature), damping=tuple(float(v) for v in mj.dof_damping),
-                gravity=(float(mj.opt.gravity[0]), float(mj.opt.gravity[2])), y=tuple(y))
+                gravity=(float(mj.opt.gravity[0]), float(mj.opt.gravity[2])), y=tuple(y), sign=sign)
 
 
 @pytree_dataclass
@@ -173,18 +180,9 @@ def _add(a, b):
     return (a[0] + b[0], a[1] + b[1])
 
 
-def _hinge_sign(t: Tree) -> np.ndarray:
-    out = np.zeros(t.nv)
-    for js in t.joints:
-        for d, kind, a, _ in js:
-            if kind == "hinge":
-                out[d] = a
-    return out
-
-
 def _columns(t: Tree, b: int, p, anchor, axis):
     """Jacobian columns (list of nv (x, z) pairs, None where dof v does not move body b) of point p."""
-    sign = _hinge_sign(t)
+    sign = t.sign
     cols = []
     for v in range(t.nv):
         if not t.moves[b, v]:
@@ -224,7 +222,7 @@ def position(t: Tree, qpos, qvel) -> Kin:
                 c, s = jnp.cos(th), jnp.sin(th)
         theta[b], cos[b], sin[b], org[b], omega[b] = th, c, s, o, w
     com = [_add(org[b], _rot(cos[b], sin[b], t.ipos[b])) for b in range(nb)]
-    sign = _hinge_sign(t)
+    sign = t.sign
 
     def velocity(cols):
         vx, vz = zero, zero
@@ -286,7 +284,7 @@ def position(t: Tree, qpos, qvel) -> Kin:
 def point_jacobian(t: Tree, k: Kin, pts, mask) -> jax.Array:
     """Translational Jacobians (..., nv, 3) of world points ``pts`` (..., 3) fixed to a body whose
     moving dofs are ``mask`` (..., nv) (the planar form of ``walker.point_jacobian``; y column zero)."""
-    sign = jnp.asarray(_hinge_sign(t), pts.dtype)
+    sign = jnp.asarray(t.sign, pts.dtype)
     rx = pts[..., None, 0] - k.anchor[:, 0]
     rz = pts[..., None, 2] - k.anchor[:, 1]
     jx = -sign * rz + k.axis[:, 0]  # a hinge's axis entry is zero, a slide's sign is zero

@@ -78,23 +78,22 @@ def _integrate(w: walker.Walker, d, qfrc, dampers=None):
     """Semi-implicit Euler. ``dampers`` (sole-point Jacobians, wx, wz; ``sim.contact_damping = "implicit"``):
     the ground dampers' C = J^T c J made implicit beside the joint viscosity D, (M + dt (D + C)) qacc = f,
     so the damper forces act at the end-of-step velocity."""
-    m = w.mjx_model
-    damping = jnp.diag(jnp.asarray(w.mj_model.dof_damping, d.qvel.dtype))
     if w.planar is not None:  # bias and passive forces came with the position stage
-        f = d.qfrc_passive - d.qfrc_bias + qfrc
-        damp = damping if dampers is None else damping + contact.damping_matrix(*dampers)
-        return walker.advance(w, d, linalg.cho_solve_small(d.mass + w.dt * damp, f))
-    d = d.replace(qfrc_applied=qfrc)
-    d = mjx.com_vel(m, d)
-    d = mjx.passive(m, d)
-    d = mjx.rne(m, d)
-    d = d.replace(qfrc_smooth=d.qfrc_passive - d.qfrc_bias + qfrc)
-    if dampers is None:
-        return mjx.euler(m, d)
-    damp = contact.damping_matrix(*dampers)
-    a = walker.full_mass(w, d) + w.dt * (damping + damp)
-    qacc = linalg.cho_solve_small(a, d.qfrc_smooth)
-    return walker.advance(w, d, qacc)
+        f, mass = d.qfrc_passive - d.qfrc_bias + qfrc, d.mass
+    else:
+        m = w.mjx_model
+        d = d.replace(qfrc_applied=qfrc)
+        d = mjx.com_vel(m, d)
+        d = mjx.passive(m, d)
+        d = mjx.rne(m, d)
+        d = d.replace(qfrc_smooth=d.qfrc_passive - d.qfrc_bias + qfrc)
+        if dampers is None:
+            return mjx.euler(m, d)
+        f, mass = d.qfrc_smooth, walker.full_mass(w, d)
+    damping = jnp.diag(jnp.asarray(w.mj_model.dof_damping, d.qvel.dtype))
+    if dampers is not None:
+        damping = damping + contact.damping_matrix(*dampers)
+    return walker.advance(w, d, linalg.cho_solve_small(mass + w.dt * damping, f))
 
 
 def _tally(w: walker.Walker, p: WalkerParams, s: State, d, hc_right):

@@ -510,7 +510,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         finally:
             bar.close()
         info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
-                    steady_wall_s=st.wall_s, steady_compile_s=(st.info or {}).get("compile_s", np.nan),
+                    steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
                     peak_bytes=engine.peak_device_bytes())
         ds = results.build(sw, st, cases, res.state, info, fp)
         if sw.spec.method == "bisect":
