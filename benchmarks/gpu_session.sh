@@ -67,6 +67,8 @@ for stage in "$@"; do
               --out $W/bench_planar_unroll$u.json --quiet; done ;;
     pgraphs) XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
               mj bench --batches 1 2048 16384 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --out $W/bench_planar_graphs.json --quiet ;;
+    pcpu) mj bench --batches 16384 65536 --seconds 1 --mujoco-c 16 --cpu-devices 1 4 16 --set sim.dynamics=planar \
+              --out $W/bench_planar_cpu.json --quiet ;;
     mfig5) mj bench --batches 1 16384 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-out $W/fig5_mjx --out $W/bench_mjx_fig5.json --quiet ;;
     fasthost) mj sweep fig5 --out $W/fig5_fast_host${HOST_BELOW:-64} --set engine.accept_on_orbit=true --set sim.dt_s=0.001 \
