@@ -85,7 +85,11 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
            "batch_sizes": json.loads(a["batch_sizes"]), "peak_bytes": _peak_bytes(),
            "peak_device_bytes": a.get("peak_device_bytes"), "sweep_set": list(overrides),
            "dt_s": float(a["dt_s"]) if "dt_s" in a else None, "dynamics": sw.variants[0].sim.dynamics,
-           "contact_damping": sw.variants[0].sim.contact_damping}
+           "contact_damping": sw.variants[0].sim.contact_damping,
+           # engine.precompile: compile_s is the wait for compiles, compile_work_s their own sum
+           "compile_work_s": float(a.get("compile_work_s", float("nan"))), "precompile": int(a.get("precompile", 0)),
+           "precompile_misses": int(a.get("precompile_misses", 0)), "unroll": int(sw.spec.engine.unroll),
+           "xla_flags": os.environ.get("XLA_FLAGS", "")}
     return row
 
 

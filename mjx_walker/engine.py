@@ -199,13 +199,152 @@ def _has_lapack(lowered) -> bool:
     return "lapack" in text
 
 
+def _signature(args) -> tuple:
+    """What a compiled program is specific to: the tree, and each leaf's shape, dtype and placement."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    def place(sh):
+        if sh is None:
+            return None
+        return tuple(sorted(d.id for d in sh.device_set)), str(getattr(sh, "spec", ""))
+    return tree, tuple((tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)),
+                        place(getattr(x, "sharding", None))) for x in leaves)
+
+
+class Programs:
+    """The compiled chunk programs of one rollout setup (``make_chunk``'s arguments), one per input
+    signature (batch size, device placement). A program is compiled on first use, or ahead of it in a
+    background thread (:meth:`ahead`): XLA compiles with the GIL released, so programs compiled ahead
+    compile side by side, and beside the device's work (the steady states, the first bucket's chunks).
+
+    ``waited_s`` is the wall time callers spent blocked on compiles (what a user waits for);
+    ``compile_s`` the sum of every program's own compile time (the work, overlapped or not).
+    """
+
+    def __init__(self, w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
+                 lags: tuple[int, ...] = (), unroll: int = 1):
+        self.setup = (chunk_steps, recorder, tuple(lags), unroll)
+        self.jitted = jax.jit(make_chunk(w, chunk_steps, recorder, tuple(lags), unroll))
+        self._futures: dict[tuple, Any] = {}
+        self._pool = None
+        self.compile_s = 0.0
+        self.waited_s = 0.0
+        self.ahead_keys: set = set()
+        self.misses = 0
+        """Programs compiled on demand although programs were compiled ahead (a signature not foreseen)."""
+
+    def _compile(self, args):
+        t0 = time.perf_counter()
+        lowered = self.jitted.lower(*args)
+        fn = lowered.compile()
+        dt = time.perf_counter() - t0
+        self.compile_s += dt
+        return fn, lowered
+
+    def ahead(self, args_list) -> None:
+        """Start compiling a program for each argument tuple (arrays or ``jax.ShapeDtypeStruct``)."""
+        import concurrent.futures
+        todo = [(k, a) for k, a in ((_signature(a), a) for a in args_list) if k not in self._futures]
+        if not todo:
+            return
+        if self._pool is None:
+            self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(todo)),
+                                                               thread_name_prefix="mjx-walker-compile")
+        for k, a in todo:
+            self._futures[k] = self._pool.submit(self._compile, a)
+            self.ahead_keys.add(k)
+
+    def get(self, args):
+        """``(compiled, lowered)`` for these arguments, waiting for (or starting) its compile."""
+        import concurrent.futures
+        k = _signature(args)
+        t0 = time.perf_counter()
+        fut = self._futures.get(k)
+        if fut is None:
+            self.misses += bool(self.ahead_keys)
+            fut = concurrent.futures.Future()
+            fut.set_result(self._compile(args))
+            self._futures[k] = fut
+        out = fut.result()
+        self.waited_s += time.perf_counter() - t0
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+
+def abstract(tree, n: int, devices: "_Devices"):
+    """``jax.ShapeDtypeStruct`` leaves of a case-axis tree resized to ``n`` cases and placed as
+    ``devices.put`` places them (the arguments to compile a bucket of ``n`` cases ahead)."""
+    if tree is None:
+        return None
+    if devices.mesh is None:
+        from jax.sharding import SingleDeviceSharding
+        sh = rep = SingleDeviceSharding(devices.devices[0])
+    else:
+        sh = NamedSharding(devices.mesh, PartitionSpec("cases"))
+        rep = NamedSharding(devices.mesh, PartitionSpec())
+    def one(x):
+        lead = _leading(x)
+        shape = (n,) + tuple(np.shape(x))[1:] if lead else tuple(np.shape(x))
+        dtype = jax.dtypes.canonicalize_dtype(x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype)
+        return jax.ShapeDtypeStruct(shape, dtype, sharding=sh if lead else rep)
+    return jax.tree_util.tree_map(one, tree)
+
+
+def _placement(devices, host_below: int, host_devices):
+    """(main devices, host devices or None, largest batch the host takes) of a rollout."""
+    main = _Devices(devices)
+    host = None
+    if host_below:
+        hd = list(host_devices) if host_devices is not None else jax.devices("cpu")
+        if hd != main.devices:
+            host = _Devices(hd)
+    return main, host, (_pad_to(host_below, host.n) if host is not None else 0)
+
+
+def _sizes(Bp: int, main: _Devices, host: _Devices | None, host_cap: int, min_bucket: int | None) -> list[int]:
+    """The bucket sizes of a (padded) batch of ``Bp`` cases; they follow from the whole batch alone, so a
+    resumed run compiles the same shapes."""
+    def sizes_of(d: _Devices, top: int) -> list[int]:
+        return _bucket_sizes(top, d.n, min_bucket if min_bucket is not None else MIN_BUCKET["cpu" if d.cpu else "gpu"])
+    top = host if (host is not None and Bp <= host_cap) else main
+    sizes = sizes_of(top, Bp)
+    if host is not None and top is main:  # below host_cap the buckets are the host's
+        sizes = [sz for sz in sizes if sz > host_cap] + sizes_of(host, host_cap)
+    return sizes
+
+
+def _ahead_args(p, s, snap, sizes, devices_for, max_block) -> list[tuple]:
+    """Abstract chunk arguments of each batch size (not the CPU sizes that may run in LAPACK-safe blocks)."""
+    return [tuple(abstract(t, sz, devices_for(sz)) for t in (p, s, snap)) for sz in sorted(sizes, reverse=True)
+            if not (devices_for(sz).cpu and sz > CPU_SAFE_BLOCK and max_block is None)]
+
+
+def compile_ahead(programs: Programs, p, s, snapshot=None, *, compact: bool = False, devices=None,
+                  min_bucket: int | None = None, host_below: int = 0, host_devices=None,
+                  max_block: int | None = None) -> None:
+    """Start compiling, in ``programs``' threads, every program a later ``rollout(w, p, s, ...,
+    programs=programs)`` with these arguments will need (``p``, ``s``: the batch, or arrays of its
+    shapes and dtypes; ``snapshot``: the rollout's ``snapshot`` argument)."""
+    main, host, host_cap = _placement(devices, host_below, host_devices)
+    devices_for = lambda n: host if (host is not None and n <= host_cap) else main
+    B = int(np.shape(s.step)[0])
+    Bp = _pad_to(B, devices_for(B).n)
+    sizes = _sizes(Bp, main, host, host_cap, min_bucket) if compact else [Bp]
+    lags = snapshot_lags(snapshot)
+    snap = tuple(s for _ in lags) or None
+    programs.ahead(_ahead_args(p, s, snap, sizes, devices_for, max_block))
+
+
 def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int | None = None,
             recorder: Recorder | None = None, snapshot=False, compact: bool = False,
             progress=None, checkpoint: str | Path | None = None, checkpoint_s: float = 30.0,
             resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
             stop_when_done: bool = True, interrupt_after_chunks: int | None = None,
             min_bucket: int | None = None, unroll: int = 1, host_below: int = 0,
-            host_devices=None) -> RolloutResult:
+            host_devices=None, precompile: bool = False, programs: Programs | None = None) -> RolloutResult:
     """Advance a batch of cases by up to ``steps`` steps (see module docstring).
 
     Args:
@@ -225,6 +364,12 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
       unroll: steps per iteration of the device loop (``lax.fori_loop(unroll=...)``).
       host_below: a batch of at most this many cases runs on ``host_devices`` (0: never; see module
         docstring); host_devices: default the CPU devices (no-op when they are ``devices``).
+      precompile: compile the program of every batch size the rollout can reach (with ``compact``, every
+        bucket) at the start, side by side in threads, so the smaller buckets compile while the first
+        runs (``info["compile_s"]`` is then the wall time spent waiting for compiles,
+        ``info["compile_work_s"]`` the compiles' own sum).
+      programs: a :class:`Programs` of this rollout's setup, possibly compiling ahead already (e.g.
+        started before the steady states were run); None: a fresh one.
       interrupt_after_chunks: for tests, raise KeyboardInterrupt after this many chunks.
     Returns:
       :class:`RolloutResult`.
@@ -234,19 +379,14 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     t_wall = time.perf_counter()
     if chunk_steps is None:
         chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
-    main = _Devices(devices)
-    host = None
-    if host_below:
-        hd = list(host_devices) if host_devices is not None else jax.devices("cpu")
-        if hd != main.devices:
-            host = _Devices(hd)
-    host_cap = _pad_to(host_below, host.n) if host is not None else 0
+    main, host, host_cap = _placement(devices, host_below, host_devices)
 
     def devices_for(n: int) -> _Devices:
         return host if (host is not None and n <= host_cap) else main
 
     B = int(np.shape(s.step)[0])
     Bp = _pad_to(B, devices_for(B).n)
+    sizes = _sizes(Bp, main, host, host_cap, min_bucket)
     # The whole batch lives on the host; only the current bucket (the cases still running) is on the
     # device. Compaction and checkpoints are numpy gathers and scatters (no device-side recompiles).
     host_p = jax.tree_util.tree_map(np.asarray, jax.device_get(p))
@@ -268,7 +408,12 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         saved = _load_checkpoint(ckpt, fingerprint, host_s, host_snap)
         host_s, host_snap = saved["state"], saved["snapshot"]
         cur_idx, k0, n_valid = saved["cur_idx"], saved["chunk"], saved["n_valid"]
-    jitted = jax.jit(make_chunk(w, chunk_steps, recorder, lags, unroll))
+    if programs is None:
+        programs = Programs(w, chunk_steps, recorder, lags, unroll)
+    elif programs.setup != (chunk_steps, recorder, lags, unroll):
+        raise ValueError(f"programs were made for (chunk_steps, recorder, lags, unroll) = {programs.setup}, "
+                         f"not {(chunk_steps, recorder, lags, unroll)}")
+    misses0 = programs.misses
     compiled: dict[tuple, Any] = {}
     info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
             "devices": [str(d) for d in main.devices], "blocks": 1, "resumed_at_chunk": k0,
@@ -281,8 +426,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         key = (n, dev is host)
         if key not in compiled:
             t0 = time.perf_counter()
-            lowered = jitted.lower(pb, sb, snb)
-            fn = lowered.compile()
+            fn, lowered = programs.get((pb, sb, snb))
             info["compile_s"] += time.perf_counter() - t0
             compiled[key] = (fn, dev.cpu and _has_lapack(lowered))
         return compiled[key]
@@ -327,17 +471,12 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 f[valid] = np.asarray(b)[:n_valid]
         info["transfer_s"] += time.perf_counter() - t0
 
+    if precompile:  # every bucket this rollout can reach (the current one first), compiled side by side
+        reach = [sz for sz in sizes if sz <= len(cur_idx)] if compact else [len(cur_idx)]
+        programs.ahead(_ahead_args(host_p, host_s, host_snap, reach, devices_for, max_block))
     bp, bs, bsn = upload()
     records = []
     last_ckpt = time.perf_counter()
-    def sizes_of(d: _Devices, top: int) -> list[int]:
-        return _bucket_sizes(top, d.n, min_bucket if min_bucket is not None else MIN_BUCKET["cpu" if d.cpu else "gpu"])
-
-    # The bucket sizes follow from the whole batch alone (a resumed run compiles the same shapes).
-    top = devices_for(Bp)
-    sizes = sizes_of(top, Bp)
-    if host is not None and top is main:  # below host_cap the buckets are the host's
-        sizes = [sz for sz in sizes if sz > host_cap] + sizes_of(host, host_cap)
     interrupted = False
     old_handler = None
     if ckpt is not None:  # a kill (SIGTERM) is handled like Ctrl-C: save, then stop
@@ -414,6 +553,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     if ckpt is not None:  # the finished batch too: whatever fails after the rollout, --resume re-simulates nothing
         _save_checkpoint(ckpt, fingerprint, host_s, host_snap, cur_idx, n_valid, n_chunks)
     info["wall_s"] = time.perf_counter() - t_wall
+    info["compile_work_s"] = programs.compile_s  # every program's own compile (overlapped or not)
+    info["precompile_misses"] = programs.misses - misses0
     info["steps_decided"] = int(need[:B].sum())
     state = _take(host_s, np.arange(B))
     snap = _take(host_snap, np.arange(B)) if host_snap is not None else None

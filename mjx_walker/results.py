@@ -137,6 +137,8 @@ def build(sw, st, cases, final, info: dict, fp: str):
         "wall_s": float(info.get("sweep_wall_s", np.nan)), "rollout_wall_s": float(info.get("rollout_wall_s", np.nan)),
         "run_s": run_s, "compile_s": float(info.get("compile_s", np.nan)), "steady_wall_s": float(info.get("steady_wall_s", np.nan)),
         "steady_compile_s": float(info.get("steady_compile_s", np.nan)),
+        "compile_work_s": float(info.get("compile_work_s", np.nan)), "precompile": int(spec.engine.precompile),
+        "precompile_misses": int(info.get("precompile_misses", 0)),
         "steps_computed": steps_c, "steps_per_s": steps_c / run_s if run_s > 0 else np.nan,
         "case_s_decided_per_wall_s": decided / float(info.get("rollout_wall_s", np.nan)),
         "batch_sizes": json.dumps(sorted(set(info.get("batch_sizes", [])), reverse=True)),

@@ -72,11 +72,25 @@ def _hc_sample(w, p, s):
     return dict(step=s.step, n_hc=s.n_hc[0], last_hc=s.last_hc[0], outcome=s.outcome)
 
 
+def template(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], orbit_lag: int = 0) -> Steady:
+    """A :class:`Steady` of the right shapes and dtypes but no simulation (zero states at step 0, no
+    measured cycle): what the sweep builds its batch from to compile the rollout before the steady
+    states exist (``engine.precompile``). Its values mean nothing."""
+    p = engine.batch([walker.params_from_config(c, reset=m, xp=np) for c in cfgs for m in modes])
+    shapes = jax.eval_shape(jax.vmap(lambda q: walker.init_state(w, q)), p)
+    s = jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
+    n = len(cfgs) * len(modes)
+    nan = np.full(n, np.nan)
+    return Steady(state=s, cycle_s=nan, change_pct=nan, strides_s=np.full((n, MAX_STRIDES), np.nan),
+                  converged=np.zeros(n, bool), walking=np.zeros(n, bool), outcome=np.zeros(n, np.int32),
+                  hc_step=np.zeros(n, np.int64), wall_s=0.0, info={}, orbit_state=(s,) * 3, orbit_lag=int(orbit_lag))
+
+
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
-        progress=None, host_below: int = 0, orbit_lag: int = 0) -> Steady:
+        progress=None, host_below: int = 0, orbit_lag: int = 0, unroll: int = 1) -> Steady:
     """Steady states of every (config, mode) pair, config-major, in one batched rollout
-    (``host_below``: see :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag`` steps after
-    the latest right heel contact."""
+    (``host_below``, ``unroll``: see :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag``
+    steps after the latest right heel contact."""
     dt = w.dt
     settle = steps_of("steady.settle_s", spec.settle_s, dt)
     total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
@@ -91,7 +105,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     s = engine.init_batch(w, p)
     res = engine.rollout(w, p, s, total, recorder=engine.Recorder(every, _hc_sample),
                          snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()),
-                         progress=progress, host_below=host_below)
+                         progress=progress, host_below=host_below, unroll=unroll)
     rec = res.records
     n = len(plist)
     strides = np.full((n, MAX_STRIDES), np.nan)

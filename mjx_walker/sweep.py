@@ -110,6 +110,9 @@ class EngineSpec:
     host_below: int = integer(0, 1_000_000, "cases", "on an accelerator, step a batch of at most this many cases "
                               "(the steady states; the sweep's tail after compaction) on the host's CPU cores "
                               "instead (0: never)", default=0)
+    precompile: bool = flag("compile every batch size the sweep's rollout can reach at the start, side by side "
+                            "in threads and while the steady states run (on the sweep's first compile "
+                            "the wait is the longest compile, not their sum)", default=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -474,12 +477,18 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     t0 = time.perf_counter()
     w = walker.make_walker(sw.variants[0])
     st = results.load_steady(out / "steady.npz", fp) if (resume and (out / "steady.npz").is_file()) else None
+    eng = sw.spec.engine
+    chunk = max(1, steps_of("engine.chunk_s", eng.chunk_s, sw.dt))
+    programs = engine.Programs(w, chunk, unroll=eng.unroll)
+    if eng.precompile:  # the rollout's shapes are known before its steady states are: compile them meanwhile
+        tmpl = make_cases(sw, steady_mod.template(w, sw.variants, sw.spec.modes, orbit_lag_steps(sw)))
+        engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below)
     if st is None:
         log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "
             f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
         bar = progress.Bar("steady", enabled=progress_bar)
         st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
-                            host_below=sw.spec.engine.host_below, orbit_lag=orbit_lag_steps(sw))
+                            host_below=eng.host_below, orbit_lag=orbit_lag_steps(sw), unroll=eng.unroll)
         bar.close()
         results.save_steady(out / "steady.npz", st, sw, fp)
     bad = [(i, n) for i, n in enumerate(st.converged) if not n]
@@ -491,7 +500,6 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     cases = make_cases(sw, st)
     log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
     steps = int(cases.onset_steps.max()) + cases.horizon_steps
-    chunk = max(1, steps_of("engine.chunk_s", sw.spec.engine.chunk_s, sw.dt))
     grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
     ds = None
     if resume and grid_file.is_file():
@@ -502,13 +510,14 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         bar = progress.Bar("sweep", enabled=progress_bar)
         t_run = time.perf_counter()
         try:
-            res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=sw.spec.engine.compact,
+            res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=eng.compact,
                                  progress=bar, checkpoint=out / "checkpoint.npz",
-                                 checkpoint_s=sw.spec.engine.checkpoint_s, resume=resume, fingerprint=fp,
-                                 interrupt_after_chunks=interrupt_after_chunks, unroll=sw.spec.engine.unroll,
-                                 host_below=sw.spec.engine.host_below)
+                                 checkpoint_s=eng.checkpoint_s, resume=resume, fingerprint=fp,
+                                 interrupt_after_chunks=interrupt_after_chunks, unroll=eng.unroll,
+                                 host_below=eng.host_below, precompile=eng.precompile, programs=programs)
         finally:
             bar.close()
+            programs.close()
         info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
                     steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
                     peak_bytes=engine.peak_device_bytes())

@@ -89,6 +89,32 @@ def test_compaction_changes_nothing_but_the_work(dw, default_cfg):
     assert np.all(comp.state.step[~walking] == comp.state.outcome_step[~walking])
 
 
+def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
+    """``precompile=True`` compiles every bucket at the start, in threads: the rollout then compiles
+    nothing on demand (no signature it did not foresee) and its arrays equal the serial run's bit for bit."""
+    p = _pushed_batch(default_cfg, FORCES)
+    s = engine.init_batch(dw, p)
+    kw = dict(chunk_steps=200, compact=True, min_bucket=2)
+    ref = engine.rollout(dw, p, s, 3000, **kw)
+    res = engine.rollout(dw, p, s, 3000, precompile=True, **kw)
+    assert len(set(ref.info["batch_sizes"])) >= 2  # compaction reached a smaller bucket
+    assert res.info["precompile_misses"] == 0
+    assert res.info["batch_sizes"] == ref.info["batch_sizes"]
+    for a, b in zip(jax.tree_util.tree_leaves(res.state), jax.tree_util.tree_leaves(ref.state)):
+        np.testing.assert_array_equal(a, b)
+    # programs handed in must be of the rollout's setup; ones started earlier are used, not recompiled
+    progs = engine.Programs(dw, 200)
+    with pytest.raises(ValueError, match="unroll"):
+        engine.rollout(dw, p, s, 3000, programs=progs, unroll=2, **kw)
+    sizes = sorted(set(ref.info["batch_sizes"]), reverse=True)
+    devs = engine._Devices()
+    progs.ahead([(engine.abstract(p, n, devs), engine.abstract(s, n, devs), None) for n in sizes])
+    again = engine.rollout(dw, p, s, 3000, programs=progs, **kw)
+    assert again.info["precompile_misses"] == 0 and progs.misses == 0
+    np.testing.assert_array_equal(again.state.qpos, ref.state.qpos)
+    progs.close()
+
+
 def test_interrupted_rollout_resumes_to_the_same_arrays(dw, default_cfg, tmp_path):
     """Interrupt after 2 chunks (checkpoint written), resume: every final array equals an uninterrupted run."""
     p = _pushed_batch(default_cfg, FORCES)
@@ -167,7 +193,8 @@ _SHARDED = textwrap.dedent("""
     extra = {}
     if len(jax.local_devices()) == 2:  # the tail handed to another device set (as a GPU hands it to the host)
         h = engine.rollout(w, p, s, 2000, chunk_steps=200, compact=True, min_bucket=2, host_below=4,
-                           host_devices=jax.local_devices()[1:])
+                           host_devices=jax.local_devices()[1:], precompile=True)
+        assert h.info["precompile_misses"] == 0, h.info
         extra = dict(h_outcome=h.state.outcome, h_qpos=h.state.qpos, h_step=h.state.step,
                      h_chunks=h.info["host_chunks"], h_sizes=np.asarray(h.info["batch_sizes"]))
     np.savez(sys.argv[3], outcome=res.state.outcome, qpos=res.state.qpos, step=res.state.step,
