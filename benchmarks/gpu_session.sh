@@ -69,8 +69,9 @@ for stage in "$@"; do
               mj bench --batches 1 2048 16384 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --out $W/bench_planar_graphs.json --quiet ;;
     pcpu) mj bench --batches 16384 65536 --seconds 1 --mujoco-c 16 --cpu-devices 1 4 16 --set sim.dynamics=planar \
               --out $W/bench_planar_cpu.json --quiet ;;
-    ppre|ppre2|pu4) # planar fig5 with the buckets compiled ahead (ppre: cold cache; ppre2: warm; pu4: unroll 4, cold)
+    ppre|ppre2|ppreh|pu4) # planar fig5, buckets compiled ahead (ppre: cold cache; ppre2: warm; ppreh: host_below 64; pu4: unroll 4)
               extra=""; [ $stage = pu4 ] && extra="--sweep-set engine.unroll=4"
+              [ $stage = ppreh ] && extra="--sweep-set engine.host_below=64"
               mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --sweep fig5 \
                 --sweep-set engine.accept_on_orbit=true --sweep-set sim.dynamics=planar --sweep-set engine.precompile=true $extra \
                 --sweep-out $W/fig5_$stage --out $W/bench_$stage.json --quiet ;;
