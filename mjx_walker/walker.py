@@ -173,6 +173,15 @@ def put_add(x, idx: tuple[int, ...], v):
     return jnp.stack([x[i] + v[pos[i]] if i in pos else x[i] for i in range(x.shape[0])])
 
 
+def kinematics(w: Walker, qpos, qvel):
+    """Body poses at ``qpos`` (``xpos``, ``xmat``, ``xipos``): an ``mjx.Data`` after ``mjx.kinematics``,
+    or with ``sim.dynamics = "planar"`` a ``planar.Kin`` (the same poses in closed form; what else it
+    computes is unused here and dropped by XLA)."""
+    if w.planar is not None:
+        return planar.position(w.planar, qpos, qvel)
+    return mjx.kinematics(w.mjx_model, data_of(w, qpos, qvel))
+
+
 def data_of(w: Walker, qpos, qvel):
     """An ``mjx.Data`` holding ``qpos``/``qvel``, every derived field still to be computed."""
     return w.template.replace(qpos=qpos, qvel=qvel)
@@ -232,7 +241,7 @@ POINTS = ("hat_top", "hip", "knee_r", "ankle_r", "heel_r", "toe_r", "knee_l", "a
 
 def stick_points(w: Walker, p: WalkerParams, qpos) -> jax.Array:
     """(10, 3) world positions of :data:`POINTS` at ``qpos``."""
-    d = mjx.kinematics(w.mjx_model, data_of(w, qpos, jnp.zeros_like(w.template.qvel)))
+    d = kinematics(w, qpos, jnp.zeros_like(jnp.asarray(w.template.qvel, qpos.dtype)))
     idx = w.index
     hip = d.xpos[idx.hat_body]
     top = hip + d.xmat[idx.hat_body] @ jnp.array([0.0, 0.0, w.hat_length], hip.dtype)
@@ -282,11 +291,11 @@ def init_state(w: Walker, p: WalkerParams) -> State:
     qvel = qvel.at[jnp.array(idx.leg_dof)].set((p.init_jv_scale * p.omega * dth).reshape(6))
     if idx.has_root:
         qpos = qpos.at[idx.root_qpos[2]].set(p.init_pitch)
-        d = mjx.kinematics(w.mjx_model, data_of(w, qpos, qvel))
+        d = kinematics(w, qpos, qvel)
         zmin = sole_points_world(w, p, d)[..., 2].min()
         qpos = qpos.at[idx.root_qpos[1]].set(p.init_height - zmin)
         qvel = qvel.at[idx.root_dof[0]].set(p.init_vx).at[idx.root_dof[1]].set(p.init_vz)
-    d = mjx.kinematics(w.mjx_model, data_of(w, qpos, qvel))
+    d = kinematics(w, qpos, qvel)
     pts = sole_points_world(w, p, d)
     theta, theta_dot = leg_angles(w, qpos, qvel)
     L, L_dot = muscle_state(p, theta, theta_dot)

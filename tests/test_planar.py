@@ -76,6 +76,12 @@ def test_planar_step_and_a_walking_second_equal_mjx(damping):
                                    err_msg=f)
     np.testing.assert_array_equal(np.asarray(b.touching), np.asarray(a.touching))
     assert int(b.n_hc.sum()) == int(a.n_hc.sum())
+    # the planar walker's own initial state and stick figure (its kinematics in closed form) are MJX's
+    sp = walker.init_state(wp, p)
+    for x, y in zip(jax.tree_util.tree_leaves(sp), jax.tree_util.tree_leaves(s0)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(walker.stick_points(wp, p, a.qpos)),
+                               np.asarray(walker.stick_points(w, p, a.qpos)), rtol=0, atol=1e-12)
 
 
 def _model(joint: str, quat: str = "1 0 0 0") -> mujoco.MjModel:
