@@ -77,6 +77,11 @@ for stage in "$@"; do
                 --sweep-out $W/fig5_$stage --out $W/bench_$stage.json --quiet ;;
     mpre) mj bench --batches 1 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-set engine.precompile=true --sweep-out $W/fig5_mpre --out $W/bench_mpre.json --quiet ;;
+    pcomp) i=0  # one planar program (16,384 cases) compiled cold under XLA flags that may shorten the compile
+           for f in "--xla_gpu_print_compilation_stats" "--xla_gpu_enable_llvm_module_compilation_parallelism=true" \
+                    "--xla_gpu_autotune_level=0"; do i=$((i+1))
+             XLA_FLAGS="$f" MJX_WALKER_CACHE_DIR=$W/xla_probe$i mj bench --batches 16384 --seconds 0.2 --mujoco-c 0 \
+               --set sim.dynamics=planar --out $W/bench_pcomp$i.json --quiet; done ;;
     mfig5) mj bench --batches 1 16384 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-out $W/fig5_mjx --out $W/bench_mjx_fig5.json --quiet ;;
     fasthost) mj sweep fig5 --out $W/fig5_fast_host${HOST_BELOW:-64} --set engine.accept_on_orbit=true --set sim.dt_s=0.001 \
