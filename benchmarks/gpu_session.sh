@@ -6,7 +6,7 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 W=/tmp/work; mkdir -p $W
 export MJX_WALKER_CACHE_DIR=$W/xla  # (not packed) the persistent compilation cache (stage fastwarm measures a warm start)
-pack() { tar czf $OUT/results.tgz --exclude=checkpoint.npz --exclude=./xla -C $W . 2>/dev/null; cp $W/log.txt $OUT/log.txt 2>/dev/null; }
+pack() { tar czf $OUT/results.tgz --exclude=checkpoint.npz --exclude="./xla*" -C $W . 2>/dev/null; cp $W/log.txt $OUT/log.txt 2>/dev/null; }
 run() { echo "== $(date +%T) $*" | tee -a $W/log.txt; "$@" 2>&1 | tee -a $W/log.txt | grep -v "it/s\]\|case-s \[" | tail -40; pack; }
 mj() { run python3 -m mjx_walker.cli "$@"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee -a $W/log.txt
