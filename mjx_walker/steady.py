@@ -142,4 +142,4 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
 def take(steady: Steady, idx) -> object:
     """The steady states of cases ``idx`` (host arrays), tallies started afresh."""
     s = jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], steady.state)
-    return jax.device_get(jax.vmap(walker.restart)(s))
+    return walker.restart(s)  # element-wise, on the host arrays (no device round trip)

@@ -483,6 +483,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     if eng.precompile:  # the rollout's shapes are known before its steady states are: compile them meanwhile
         tmpl = make_cases(sw, steady_mod.template(w, sw.variants, sw.spec.modes, orbit_lag_steps(sw)))
         engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below)
+    t_steady = time.perf_counter()
     if st is None:
         log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "
             f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
@@ -497,7 +498,9 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         names_ = [f"{sw.config_names()[sw.variant_index[i // n_modes][0]]}/{sw.spec.modes[i % n_modes]}" for i, _ in bad]
         log(f"WARNING: steady state not converged for {', '.join(names_)} (see steady.npz: walking, change_pct); "
             "their cases are marked baseline_ok = 0")
+    t_cases = time.perf_counter()
     cases = make_cases(sw, st)
+    phases = {"prepare_s": t_steady - t0, "steady_call_s": t_cases - t_steady, "cases_s": time.perf_counter() - t_cases}
     log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
     steps = int(cases.onset_steps.max()) + cases.horizon_steps
     grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
@@ -518,7 +521,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         finally:
             bar.close()
             programs.close()
-        info = dict(res.info, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
+        info = dict(res.info, **phases, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
                     steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
                     peak_bytes=engine.peak_device_bytes())
         ds = results.build(sw, st, cases, res.state, info, fp)

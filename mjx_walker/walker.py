@@ -323,6 +323,8 @@ def restart(s: State) -> State:
     """A copy of state ``s`` whose per-case summaries start afresh (the tally only; the physical
     state, phases, contact bookkeeping, event counters and delay histories carry on)."""
     t = s.tally
-    return s.replace(push_at=jnp.full_like(s.push_at, -1), on_orbit=jnp.zeros_like(s.on_orbit),
-                     accepted=jnp.zeros_like(s.accepted), tally=t.replace(min_hat_z=jnp.full_like(t.min_hat_z, jnp.inf), hc_after=jnp.full_like(t.hc_after, -1),
-                                     n_hc_after=jnp.zeros_like(t.n_hc_after)))
+    xp = np if isinstance(s.push_at, np.ndarray) else jnp  # host arrays stay on the host (a 16,000-case batch)
+    return s.replace(push_at=xp.full_like(s.push_at, -1), on_orbit=xp.zeros_like(s.on_orbit),
+                     accepted=xp.zeros_like(s.accepted),
+                     tally=t.replace(min_hat_z=xp.full_like(t.min_hat_z, np.inf), hc_after=xp.full_like(t.hc_after, -1),
+                                     n_hc_after=xp.zeros_like(t.n_hc_after)))
