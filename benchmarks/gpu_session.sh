@@ -82,6 +82,12 @@ for stage in "$@"; do
                     "--xla_gpu_autotune_level=0"; do i=$((i+1))
              XLA_FLAGS="$f" MJX_WALKER_CACHE_DIR=$W/xla_probe$i mj bench --batches 16384 --seconds 0.2 --mujoco-c 0 \
                --set sim.dynamics=planar --out $W/bench_pcomp$i.json --quiet; done ;;
+    pfpre|pfpre2) # planar, 1 ms implicit ground dampers, buckets compiled ahead (pfpre: its programs cold; pfpre2: warm)
+              mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --set sim.dt_s=0.001 \
+                --set sim.contact_damping=implicit --sweep fig5 --sweep-set engine.accept_on_orbit=true \
+                --sweep-set sim.dynamics=planar --sweep-set sim.dt_s=0.001 --sweep-set sim.contact_damping=implicit \
+                --sweep-set engine.precompile=true --sweep-set engine.host_below=${HOST_BELOW:-0} \
+                --sweep-out $W/fig5_$stage --out $W/bench_$stage.json --quiet ;;
     mfig5) mj bench --batches 1 16384 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-out $W/fig5_mjx --out $W/bench_mjx_fig5.json --quiet ;;
     fasthost) mj sweep fig5 --out $W/fig5_fast_host${HOST_BELOW:-64} --set engine.accept_on_orbit=true --set sim.dt_s=0.001 \
