@@ -112,7 +112,7 @@ class EngineSpec:
                               "instead (0: never)", default=0)
     precompile: bool = flag("compile every batch size the sweep's rollout can reach at the start, side by side "
                             "in threads and while the steady states run (on the sweep's first compile "
-                            "the wait is the longest compile, not their sum)", default=False)
+                            "the wait is the longest compile, not their sum)", default=True)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -276,17 +276,17 @@ def test_several_configs_in_one_sweep_equal_separate_sweeps(smoke, multi):
 
 
 def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path):
-    """``engine.precompile``: the rollout's programs are compiled from a template batch while the steady
-    states run. The template has the real batch's shapes (nothing compiled on demand) and the results
-    are the same arrays."""
+    """``engine.precompile`` (the default): the rollout's programs are compiled from a template batch
+    while the steady states run. The template has the real batch's shapes (nothing compiled on demand)
+    and the results are the arrays of a run that compiles each program when it is first needed."""
     sw, dm = multi
-    pre = sweep.load(text_=sw.source, overrides=["engine.precompile=true"])
-    assert pre.spec.engine.precompile and not sw.spec.engine.precompile
-    dp = sweep.run(pre, tmp_path / "pre", progress_bar=False)
-    assert dp.attrs["precompile"] == 1 and dp.attrs["precompile_misses"] == 0
-    assert dp.attrs["compile_work_s"] > 0
+    assert sw.spec.engine.precompile and dm.attrs["precompile"] == 1 and dm.attrs["precompile_misses"] == 0
+    assert dm.attrs["compile_work_s"] > 0
+    serial = sweep.load(text_=sw.source, overrides=["engine.precompile=false"])
+    ds = sweep.run(serial, tmp_path / "serial", progress_bar=False)
+    assert ds.attrs["precompile"] == 0 and ds.attrs["compile_s"] > 0
     for v in dm.data_vars:
-        np.testing.assert_array_equal(dp[v].values, dm[v].values, err_msg=v)
+        np.testing.assert_array_equal(ds[v].values, dm[v].values, err_msg=v)
 
 
 def test_a_parameter_axis_changes_outcomes_per_case_in_one_batch(multi):
