@@ -275,6 +275,21 @@ def test_several_configs_in_one_sweep_equal_separate_sweeps(smoke, multi):
         np.testing.assert_allclose(part["min_hat_height_m"].values, ds["min_hat_height_m"].values[0], atol=1e-9)
 
 
+def test_restart_on_host_arrays_equals_the_device_restart(smoke):
+    """``walker.restart`` of a sweep's host states stays in numpy and gives the arrays (values and dtypes)
+    of the jitted, vmapped restart."""
+    sw, out, ds = smoke
+    st = results.load_steady(out / "steady.npz", ds.attrs["fingerprint"])
+    s = jax.tree_util.tree_map(lambda x: np.asarray(x)[[0, 1, 1, 0]], st.state)
+    s = s.replace(push_at=np.full_like(s.push_at, 7), tally=s.tally.replace(n_hc_after=np.full_like(s.tally.n_hc_after, 3)))
+    host = walker.restart(s)
+    dev = jax.device_get(jax.jit(jax.vmap(walker.restart))(s))
+    assert isinstance(host.push_at, np.ndarray) and (host.push_at == -1).all() and (host.tally.n_hc_after == 0).all()
+    for a, b in zip(jax.tree_util.tree_leaves(host), jax.tree_util.tree_leaves(dev)):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+
+
 def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path):
     """``engine.precompile`` (the default): the rollout's programs are compiled from a template batch
     while the steady states run. The template has the real batch's shapes (nothing compiled on demand)
