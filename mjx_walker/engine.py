@@ -269,9 +269,17 @@ class Programs:
         return out
 
     def close(self) -> None:
+        """Drop compiles not yet started and wait for the running ones (their threads would hold the
+        process open at exit anyway)."""
         if self._pool is not None:
-            self._pool.shutdown(wait=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+
+    def __enter__(self) -> "Programs":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def abstract(tree, n: int, devices: "_Devices"):
@@ -408,7 +416,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         saved = _load_checkpoint(ckpt, fingerprint, host_s, host_snap)
         host_s, host_snap = saved["state"], saved["snapshot"]
         cur_idx, k0, n_valid = saved["cur_idx"], saved["chunk"], saved["n_valid"]
-    if programs is None:
+    own_programs = programs is None  # closed (its compile threads ended) when this rollout ends
+    if own_programs:
         programs = Programs(w, chunk_steps, recorder, lags, unroll)
     elif programs.setup != (chunk_steps, recorder, lags, unroll):
         raise ValueError(f"programs were made for (chunk_steps, recorder, lags, unroll) = {programs.setup}, "
@@ -544,6 +553,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     finally:
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
+        if own_programs:
+            programs.close()
     if interrupted:
         # The chunk in flight when the interrupt came is lost; the last finished chunk is in bs.
         scatter_back()

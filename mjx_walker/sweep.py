@@ -479,60 +479,59 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     st = results.load_steady(out / "steady.npz", fp) if (resume and (out / "steady.npz").is_file()) else None
     eng = sw.spec.engine
     chunk = max(1, steps_of("engine.chunk_s", eng.chunk_s, sw.dt))
-    programs = engine.Programs(w, chunk, unroll=eng.unroll)
-    if eng.precompile:  # the rollout's shapes are known before its steady states are: compile them meanwhile
-        tmpl = make_cases(sw, steady_mod.template(w, sw.variants, sw.spec.modes, orbit_lag_steps(sw)))
-        engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below)
-    t_steady = time.perf_counter()
-    if st is None:
-        log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "
-            f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
-        bar = progress.Bar("steady", enabled=progress_bar)
-        st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
-                            host_below=eng.host_below, orbit_lag=orbit_lag_steps(sw), unroll=eng.unroll)
-        bar.close()
-        results.save_steady(out / "steady.npz", st, sw, fp)
-    bad = [(i, n) for i, n in enumerate(st.converged) if not n]
-    if bad:
-        n_modes = len(sw.spec.modes)
-        names_ = [f"{sw.config_names()[sw.variant_index[i // n_modes][0]]}/{sw.spec.modes[i % n_modes]}" for i, _ in bad]
-        log(f"WARNING: steady state not converged for {', '.join(names_)} (see steady.npz: walking, change_pct); "
-            "their cases are marked baseline_ok = 0")
-    t_cases = time.perf_counter()
-    cases = make_cases(sw, st)
-    phases = {"prepare_s": t_steady - t0, "steady_call_s": t_cases - t_steady, "cases_s": time.perf_counter() - t_cases}
-    log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
-    steps = int(cases.onset_steps.max()) + cases.horizon_steps
-    grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
-    ds = None
-    if resume and grid_file.is_file():
-        ds = results.open_results(grid_file)
-        if ds.attrs.get("fingerprint") != fp:
-            ds = None
-    if ds is None:
-        bar = progress.Bar("sweep", enabled=progress_bar)
-        t_run = time.perf_counter()
-        try:
-            res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=eng.compact,
-                                 progress=bar, checkpoint=out / "checkpoint.npz",
-                                 checkpoint_s=eng.checkpoint_s, resume=resume, fingerprint=fp,
-                                 interrupt_after_chunks=interrupt_after_chunks, unroll=eng.unroll,
-                                 host_below=eng.host_below, precompile=eng.precompile, programs=programs)
-        finally:
+    with engine.Programs(w, chunk, unroll=eng.unroll) as programs:  # its compile threads end with the run
+        if eng.precompile:  # the rollout's shapes are known before its steady states are: compile them meanwhile
+            tmpl = make_cases(sw, steady_mod.template(w, sw.variants, sw.spec.modes, orbit_lag_steps(sw)))
+            engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below)
+        t_steady = time.perf_counter()
+        if st is None:
+            log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "
+                f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
+            bar = progress.Bar("steady", enabled=progress_bar)
+            st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
+                                host_below=eng.host_below, orbit_lag=orbit_lag_steps(sw), unroll=eng.unroll)
             bar.close()
-            programs.close()
-        info = dict(res.info, **phases, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
-                    steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
-                    peak_bytes=engine.peak_device_bytes())
-        ds = results.build(sw, st, cases, res.state, info, fp)
+            results.save_steady(out / "steady.npz", st, sw, fp)
+        bad = [(i, n) for i, n in enumerate(st.converged) if not n]
+        if bad:
+            n_modes = len(sw.spec.modes)
+            names_ = [f"{sw.config_names()[sw.variant_index[i // n_modes][0]]}/{sw.spec.modes[i % n_modes]}" for i, _ in bad]
+            log(f"WARNING: steady state not converged for {', '.join(names_)} (see steady.npz: walking, change_pct); "
+                "their cases are marked baseline_ok = 0")
+        t_cases = time.perf_counter()
+        cases = make_cases(sw, st)
+        phases = {"prepare_s": t_steady - t0, "steady_call_s": t_cases - t_steady, "cases_s": time.perf_counter() - t_cases}
+        log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
+        steps = int(cases.onset_steps.max()) + cases.horizon_steps
+        grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
+        ds = None
+        if resume and grid_file.is_file():
+            ds = results.open_results(grid_file)
+            if ds.attrs.get("fingerprint") != fp:
+                ds = None
+        if ds is None:
+            bar = progress.Bar("sweep", enabled=progress_bar)
+            t_run = time.perf_counter()
+            try:
+                res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=eng.compact,
+                                     progress=bar, checkpoint=out / "checkpoint.npz",
+                                     checkpoint_s=eng.checkpoint_s, resume=resume, fingerprint=fp,
+                                     interrupt_after_chunks=interrupt_after_chunks, unroll=eng.unroll,
+                                     host_below=eng.host_below, precompile=eng.precompile, programs=programs)
+            finally:
+                bar.close()
+            info = dict(res.info, **phases, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
+                        steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
+                        peak_bytes=engine.peak_device_bytes())
+            ds = results.build(sw, st, cases, res.state, info, fp)
+            if sw.spec.method == "bisect":
+                results.save(ds, grid_file)
         if sw.spec.method == "bisect":
-            results.save(ds, grid_file)
-    if sw.spec.method == "bisect":
-        ds = boundary.run(sw, cases, ds, w, out, fp, chunk, resume, progress_bar, log)
-    results.save(ds, res_file)
-    grid_file.unlink(missing_ok=True)
-    if sw.spec.method == "bisect":
-        boundary.remove_rounds(out, sw.spec.bisect.rounds)
-    results.write_derived(ds, out)
-    (out / "checkpoint.npz").unlink(missing_ok=True)
-    return ds
+            ds = boundary.run(sw, cases, ds, w, out, fp, chunk, resume, progress_bar, log)
+        results.save(ds, res_file)
+        grid_file.unlink(missing_ok=True)
+        if sw.spec.method == "bisect":
+            boundary.remove_rounds(out, sw.spec.bisect.rounds)
+        results.write_derived(ds, out)
+        (out / "checkpoint.npz").unlink(missing_ok=True)
+        return ds
