@@ -200,44 +200,49 @@ def _has_lapack(lowered) -> bool:
 
 
 def _signature(args) -> tuple:
-    """What a compiled program is specific to: the tree, and each leaf's shape, dtype and placement."""
+    """What a compiled program is specific to: the tree, and each leaf's shape, dtype and placement
+    (platform and devices in mesh order, partition spec)."""
     leaves, tree = jax.tree_util.tree_flatten(args)
     def place(sh):
         if sh is None:
             return None
-        return tuple(sorted(d.id for d in sh.device_set)), str(getattr(sh, "spec", ""))
+        devs = list(sh.mesh.devices.flat) if hasattr(sh, "mesh") else sorted(sh.device_set, key=lambda d: d.id)
+        return tuple((d.platform, d.id) for d in devs), str(getattr(sh, "spec", ""))
     return tree, tuple((tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)),
                         place(getattr(x, "sharding", None))) for x in leaves)
 
 
 class Programs:
-    """The compiled chunk programs of one rollout setup (``make_chunk``'s arguments), one per input
-    signature (batch size, device placement). A program is compiled on first use, or ahead of it in a
-    background thread (:meth:`ahead`): XLA compiles with the GIL released, so programs compiled ahead
-    compile side by side, and beside the device's work (the steady states, the first bucket's chunks).
+    """The compiled chunk programs of one rollout setup (walker and ``make_chunk``'s arguments), one per
+    input signature (batch size, device placement). A program is compiled on first use, or ahead of
+    it (:meth:`ahead`): lowered on the calling thread, in order (so each program's text, and with it
+    its persistent-cache key, is the same in every run), then compiled in a background thread. XLA
+    compiles with the GIL released, so programs compiled ahead compile side by side and beside the
+    device's work (the steady states, the first bucket's chunks).
 
-    ``waited_s`` is the wall time callers spent blocked on compiles (what a user waits for);
-    ``compile_s`` the sum of every program's own compile time (the work, overlapped or not).
+    ``compile_s``: the sum of every program's own compile latency (programs compiled side by side each
+    count their own wall time, so this is more than the CPU time when they contend); ``misses``:
+    programs compiled on demand although programs were compiled ahead (a signature not foreseen).
     """
 
     def __init__(self, w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
                  lags: tuple[int, ...] = (), unroll: int = 1):
+        import threading
+        self.w = w
         self.setup = (chunk_steps, recorder, tuple(lags), unroll)
         self.jitted = jax.jit(make_chunk(w, chunk_steps, recorder, tuple(lags), unroll))
         self._futures: dict[tuple, Any] = {}
         self._pool = None
+        self._lock = threading.Lock()
         self.compile_s = 0.0
-        self.waited_s = 0.0
         self.ahead_keys: set = set()
         self.misses = 0
-        """Programs compiled on demand although programs were compiled ahead (a signature not foreseen)."""
 
-    def _compile(self, args):
+    def _compile(self, lowered):
         t0 = time.perf_counter()
-        lowered = self.jitted.lower(*args)
         fn = lowered.compile()
-        dt = time.perf_counter() - t0
-        self.compile_s += dt
+        with self._lock:
+            self.compile_s += time.perf_counter() - t0
         return fn, lowered
 
     def ahead(self, args_list) -> None:
@@ -250,36 +255,42 @@ class Programs:
             self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(todo)),
                                                                thread_name_prefix="mjx-walker-compile")
         for k, a in todo:
-            self._futures[k] = self._pool.submit(self._compile, a)
+            t0 = time.perf_counter()
+            lowered = self.jitted.lower(*a)
+            with self._lock:
+                self.compile_s += time.perf_counter() - t0
+            self._futures[k] = self._pool.submit(self._compile, lowered)
             self.ahead_keys.add(k)
 
-    def get(self, args):
-        """``(compiled, lowered)`` for these arguments, waiting for (or starting) its compile."""
+    def get(self, args, foreseen: bool = True):
+        """``(compiled, lowered)`` for these arguments, waiting for (or doing) its compile; a program not
+        compiled ahead counts as a miss unless ``foreseen`` is False (the LAPACK-safe CPU blocks)."""
         import concurrent.futures
         k = _signature(args)
-        t0 = time.perf_counter()
         fut = self._futures.get(k)
         if fut is None:
-            self.misses += bool(self.ahead_keys)
+            self.misses += bool(self.ahead_keys) and foreseen
             fut = concurrent.futures.Future()
-            fut.set_result(self._compile(args))
+            t0 = time.perf_counter()
+            lowered = self.jitted.lower(*args)
+            with self._lock:
+                self.compile_s += time.perf_counter() - t0
+            fut.set_result(self._compile(lowered))
             self._futures[k] = fut
-        out = fut.result()
-        self.waited_s += time.perf_counter() - t0
-        return out
+        return fut.result()
 
-    def close(self) -> None:
-        """Drop compiles not yet started and wait for the running ones (their threads would hold the
-        process open at exit anyway)."""
+    def close(self, wait: bool = True) -> None:
+        """Drop compiles not yet started; ``wait``: also wait for the running ones (False: let them finish
+        in the background, e.g. after an interrupt, so nothing waits on a compile whose result is unused)."""
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool.shutdown(wait=wait, cancel_futures=True)
             self._pool = None
 
     def __enter__(self) -> "Programs":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(wait=exc_type is None)
 
 
 def abstract(tree, n: int, devices: "_Devices"):
@@ -325,9 +336,17 @@ def _sizes(Bp: int, main: _Devices, host: _Devices | None, host_cap: int, min_bu
 
 
 def _ahead_args(p, s, snap, sizes, devices_for, max_block) -> list[tuple]:
-    """Abstract chunk arguments of each batch size (not the CPU sizes that may run in LAPACK-safe blocks)."""
-    return [tuple(abstract(t, sz, devices_for(sz)) for t in (p, s, snap)) for sz in sorted(sizes, reverse=True)
-            if not (devices_for(sz).cpu and sz > CPU_SAFE_BLOCK and max_block is None)]
+    """Abstract chunk arguments of the program each batch size runs, largest first (with ``max_block``:
+    a size above it runs in blocks of that size; a CPU size above :data:`CPU_SAFE_BLOCK` is compiled
+    whole either way, to learn whether LAPACK is in it)."""
+    out, seen = [], set()
+    for sz in sorted(sizes, reverse=True):
+        d = devices_for(sz)
+        n = sz if (max_block is None or sz <= max_block) else _pad_to(max_block, d.n)
+        if (n, id(d)) not in seen:
+            seen.add((n, id(d)))
+            out.append(tuple(abstract(t, n, d) for t in (p, s, snap)))
+    return out
 
 
 def compile_ahead(programs: Programs, p, s, snapshot=None, *, compact: bool = False, devices=None,
@@ -419,9 +438,9 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     own_programs = programs is None  # closed (its compile threads ended) when this rollout ends
     if own_programs:
         programs = Programs(w, chunk_steps, recorder, lags, unroll)
-    elif programs.setup != (chunk_steps, recorder, lags, unroll):
-        raise ValueError(f"programs were made for (chunk_steps, recorder, lags, unroll) = {programs.setup}, "
-                         f"not {(chunk_steps, recorder, lags, unroll)}")
+    elif programs.setup != (chunk_steps, recorder, lags, unroll) or programs.w is not w:
+        raise ValueError(f"programs were made for another walker or for (chunk_steps, recorder, lags, unroll) = "
+                         f"{programs.setup}, not {(chunk_steps, recorder, lags, unroll)}")
     misses0 = programs.misses
     compiled: dict[tuple, Any] = {}
     info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
@@ -430,12 +449,12 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             "host_chunks": 0, "chunk_run_s": [], "active_per_chunk": []}
     dev = devices_for(len(cur_idx))
 
-    def get_fn(pb, sb, snb):
+    def get_fn(pb, sb, snb, foreseen=True):
         n = int(np.shape(sb.step)[0])
         key = (n, dev is host)
         if key not in compiled:
             t0 = time.perf_counter()
-            fn, lowered = programs.get((pb, sb, snb))
+            fn, lowered = programs.get((pb, sb, snb), foreseen)
             info["compile_s"] += time.perf_counter() - t0
             compiled[key] = (fn, dev.cpu and _has_lapack(lowered))
         return compiled[key]
@@ -458,7 +477,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             idx = np.arange(a, a + block).clip(max=n - 1)
             bp_, bs_, bsn_ = dev.put(_take(pb, idx)), dev.put(_take(sb, idx)), \
                 (dev.put(_take(snb, idx)) if snb is not None else None)
-            outs.append(get_fn(bp_, bs_, bsn_)[0](bp_, bs_, bsn_))
+            outs.append(get_fn(bp_, bs_, bsn_, foreseen=False)[0](bp_, bs_, bsn_))
         keep = lambda parts: jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n], *parts)
         return keep([o[0] for o in outs]), (keep([o[1] for o in outs]) if snb is not None else None), \
             (keep([o[2] for o in outs]) if outs[0][2] is not None else None)
@@ -553,8 +572,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     finally:
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
-        if own_programs:
-            programs.close()
+        if own_programs:  # a compile still running is of a bucket not reached: let it finish unwaited
+            programs.close(wait=False)
     if interrupted:
         # The chunk in flight when the interrupt came is lost; the last finished chunk is in bs.
         scatter_back()

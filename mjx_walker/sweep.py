@@ -480,7 +480,13 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     eng = sw.spec.engine
     chunk = max(1, steps_of("engine.chunk_s", eng.chunk_s, sw.dt))
     with engine.Programs(w, chunk, unroll=eng.unroll) as programs:  # its compile threads end with the run
-        if eng.precompile:  # the rollout's shapes are known before its steady states are: compile them meanwhile
+        grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
+        ds = None
+        if resume and grid_file.is_file():
+            ds = results.open_results(grid_file)
+            if ds.attrs.get("fingerprint") != fp:
+                ds = None
+        if eng.precompile and ds is None:  # the rollout's shapes are known before its steady states are
             tmpl = make_cases(sw, steady_mod.template(w, sw.variants, sw.spec.modes, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below)
         t_steady = time.perf_counter()
@@ -503,12 +509,6 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         phases = {"prepare_s": t_steady - t0, "steady_call_s": t_cases - t_steady, "cases_s": time.perf_counter() - t_cases}
         log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
         steps = int(cases.onset_steps.max()) + cases.horizon_steps
-        grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
-        ds = None
-        if resume and grid_file.is_file():
-            ds = results.open_results(grid_file)
-            if ds.attrs.get("fingerprint") != fp:
-                ds = None
         if ds is None:
             bar = progress.Bar("sweep", enabled=progress_bar)
             t_run = time.perf_counter()

@@ -112,7 +112,15 @@ def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
     again = engine.rollout(dw, p, s, 3000, programs=progs, **kw)
     assert again.info["precompile_misses"] == 0 and progs.misses == 0
     np.testing.assert_array_equal(again.state.qpos, ref.state.qpos)
+    with pytest.raises(ValueError, match="another walker"):
+        engine.rollout(walker.make_walker(default_cfg), p, s, 3000, programs=progs, **kw)
     progs.close()
+    # the program each size runs: a CPU size above the LAPACK-safe block is compiled whole (the rollout
+    # compiles it to look for LAPACK); with max_block, sizes above it run, and are compiled, as blocks
+    lead = lambda args: [int(a[1].step.shape[0]) for a in args]
+    big = [1000, 500, 250]
+    assert lead(engine._ahead_args(p, s, None, big, lambda n: devs, None)) == big
+    assert lead(engine._ahead_args(p, s, None, big, lambda n: devs, 256)) == [256, 250]
 
 
 def test_interrupted_rollout_resumes_to_the_same_arrays(dw, default_cfg, tmp_path):
