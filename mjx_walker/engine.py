@@ -235,8 +235,15 @@ class Programs:
         self._pool = None
         self._lock = threading.Lock()
         self.compile_s = 0.0
-        self.ahead_keys: set = set()
+        self._ahead = False  # some program was compiled ahead (from then on, one compiled on demand is a miss)
         self.misses = 0
+
+    def _lower(self, args):
+        t0 = time.perf_counter()
+        lowered = self.jitted.lower(*args)
+        with self._lock:
+            self.compile_s += time.perf_counter() - t0
+        return lowered
 
     def _compile(self, lowered):
         t0 = time.perf_counter()
@@ -255,12 +262,8 @@ class Programs:
             self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(todo)),
                                                                thread_name_prefix="mjx-walker-compile")
         for k, a in todo:
-            t0 = time.perf_counter()
-            lowered = self.jitted.lower(*a)
-            with self._lock:
-                self.compile_s += time.perf_counter() - t0
-            self._futures[k] = self._pool.submit(self._compile, lowered)
-            self.ahead_keys.add(k)
+            self._futures[k] = self._pool.submit(self._compile, self._lower(a))
+        self._ahead = True
 
     def get(self, args, foreseen: bool = True):
         """``(compiled, lowered)`` for these arguments, waiting for (or doing) its compile; a program not
@@ -269,13 +272,9 @@ class Programs:
         k = _signature(args)
         fut = self._futures.get(k)
         if fut is None:
-            self.misses += bool(self.ahead_keys) and foreseen
+            self.misses += self._ahead and foreseen
             fut = concurrent.futures.Future()
-            t0 = time.perf_counter()
-            lowered = self.jitted.lower(*args)
-            with self._lock:
-                self.compile_s += time.perf_counter() - t0
-            fut.set_result(self._compile(lowered))
+            fut.set_result(self._compile(self._lower(args)))
             self._futures[k] = fut
         return fut.result()
 
@@ -312,27 +311,39 @@ def abstract(tree, n: int, devices: "_Devices"):
     return jax.tree_util.tree_map(one, tree)
 
 
-def _placement(devices, host_below: int, host_devices):
-    """(main devices, host devices or None, largest batch the host takes) of a rollout."""
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """Where a rollout's batches run and which sizes it compiles: ``main`` devices, ``host`` devices (or
+    None) for batches of at most ``host_cap`` cases, the padded batch ``Bp`` and the bucket ``sizes``
+    (they follow from the whole batch alone, so a resumed run compiles the same shapes)."""
+
+    main: _Devices
+    host: _Devices | None
+    host_cap: int
+    Bp: int
+    sizes: list
+
+    def devices_for(self, n: int) -> _Devices:
+        return self.host if (self.host is not None and n <= self.host_cap) else self.main
+
+
+def _plan(B: int, devices, host_below: int, host_devices, min_bucket: int | None) -> _Plan:
     main = _Devices(devices)
     host = None
     if host_below:
         hd = list(host_devices) if host_devices is not None else jax.devices("cpu")
         if hd != main.devices:
             host = _Devices(hd)
-    return main, host, (_pad_to(host_below, host.n) if host is not None else 0)
+    host_cap = _pad_to(host_below, host.n) if host is not None else 0
+    top = host if (host is not None and B <= host_cap) else main
+    Bp = _pad_to(B, top.n)
 
-
-def _sizes(Bp: int, main: _Devices, host: _Devices | None, host_cap: int, min_bucket: int | None) -> list[int]:
-    """The bucket sizes of a (padded) batch of ``Bp`` cases; they follow from the whole batch alone, so a
-    resumed run compiles the same shapes."""
-    def sizes_of(d: _Devices, top: int) -> list[int]:
-        return _bucket_sizes(top, d.n, min_bucket if min_bucket is not None else MIN_BUCKET["cpu" if d.cpu else "gpu"])
-    top = host if (host is not None and Bp <= host_cap) else main
+    def sizes_of(d: _Devices, n: int) -> list[int]:
+        return _bucket_sizes(n, d.n, min_bucket if min_bucket is not None else MIN_BUCKET["cpu" if d.cpu else "gpu"])
     sizes = sizes_of(top, Bp)
     if host is not None and top is main:  # below host_cap the buckets are the host's
         sizes = [sz for sz in sizes if sz > host_cap] + sizes_of(host, host_cap)
-    return sizes
+    return _Plan(main, host, host_cap, Bp, sizes)
 
 
 def _ahead_args(p, s, snap, sizes, devices_for, max_block) -> list[tuple]:
@@ -355,14 +366,9 @@ def compile_ahead(programs: Programs, p, s, snapshot=None, *, compact: bool = Fa
     """Start compiling, in ``programs``' threads, every program a later ``rollout(w, p, s, ...,
     programs=programs)`` with these arguments will need (``p``, ``s``: the batch, or arrays of its
     shapes and dtypes; ``snapshot``: the rollout's ``snapshot`` argument)."""
-    main, host, host_cap = _placement(devices, host_below, host_devices)
-    devices_for = lambda n: host if (host is not None and n <= host_cap) else main
-    B = int(np.shape(s.step)[0])
-    Bp = _pad_to(B, devices_for(B).n)
-    sizes = _sizes(Bp, main, host, host_cap, min_bucket) if compact else [Bp]
-    lags = snapshot_lags(snapshot)
-    snap = tuple(s for _ in lags) or None
-    programs.ahead(_ahead_args(p, s, snap, sizes, devices_for, max_block))
+    plan = _plan(int(np.shape(s.step)[0]), devices, host_below, host_devices, min_bucket)
+    snap = tuple(s for _ in snapshot_lags(snapshot)) or None
+    programs.ahead(_ahead_args(p, s, snap, plan.sizes if compact else [plan.Bp], plan.devices_for, max_block))
 
 
 def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int | None = None,
@@ -406,14 +412,9 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     t_wall = time.perf_counter()
     if chunk_steps is None:
         chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
-    main, host, host_cap = _placement(devices, host_below, host_devices)
-
-    def devices_for(n: int) -> _Devices:
-        return host if (host is not None and n <= host_cap) else main
-
     B = int(np.shape(s.step)[0])
-    Bp = _pad_to(B, devices_for(B).n)
-    sizes = _sizes(Bp, main, host, host_cap, min_bucket)
+    plan = _plan(B, devices, host_below, host_devices, min_bucket)
+    main, host, host_cap, Bp, sizes, devices_for = plan.main, plan.host, plan.host_cap, plan.Bp, plan.sizes, plan.devices_for
     # The whole batch lives on the host; only the current bucket (the cases still running) is on the
     # device. Compaction and checkpoints are numpy gathers and scatters (no device-side recompiles).
     host_p = jax.tree_util.tree_map(np.asarray, jax.device_get(p))

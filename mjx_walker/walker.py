@@ -323,7 +323,7 @@ def restart(s: State) -> State:
     """A copy of state ``s`` whose per-case summaries start afresh (the tally only; the physical
     state, phases, contact bookkeeping, event counters and delay histories carry on)."""
     t = s.tally
-    xp = np if isinstance(s.push_at, np.ndarray) else jnp  # host arrays stay on the host (a 16,000-case batch)
+    xp = namespace(s.push_at)  # host arrays stay on the host (a 16,000-case batch)
     return s.replace(push_at=xp.full_like(s.push_at, -1), on_orbit=xp.zeros_like(s.on_orbit),
                      accepted=xp.zeros_like(s.accepted),
                      tally=t.replace(min_hat_z=xp.full_like(t.min_hat_z, np.inf), hc_after=xp.full_like(t.hc_after, -1),

@@ -158,7 +158,9 @@ def test_sigint_saves_progress_and_resume_finishes_identically(tmp_path):
     uninterrupted run of the same sweep."""
     from mjx_walker import results
 
-    args = ["sweep", "smoke", "--quiet", "--set", "horizon_s=6.0", "--set", "engine.checkpoint_s=1.0",
+    # 20 s of horizon: the rollout runs for several seconds, well past its first 1 s checkpoint (its
+    # programs are compiled while the steady states run, so no compile lengthens the first chunk)
+    args = ["sweep", "smoke", "--quiet", "--set", "horizon_s=20.0", "--set", "engine.checkpoint_s=1.0",
             "--set", "engine.chunk_s=0.25"]
     ref = tmp_path / "ref"
     r = _cli(*args, "--out", str(ref), cwd=tmp_path)
