@@ -75,6 +75,11 @@ for stage in "$@"; do
               mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --sweep fig5 \
                 --sweep-set engine.accept_on_orbit=true --sweep-set sim.dynamics=planar --sweep-set engine.precompile=true $extra \
                 --sweep-out $W/fig5_$stage --out $W/bench_$stage.json --quiet ;;
+    pprof) # the warm planar fig5 (after ppre) under cProfile: where its host time goes
+              python3 -m cProfile -o $W/pprof.out -m mjx_walker.cli sweep fig5 --out $W/fig5_pprof --quiet \
+                --set engine.accept_on_orbit=true --set sim.dynamics=planar --set engine.precompile=true 2>&1 | tail -5 | tee -a $W/log.txt
+              python3 -c "import pstats; s=pstats.Stats('$W/pprof.out'); s.sort_stats('cumtime').print_stats(70); s.sort_stats('tottime').print_stats(40)" \
+                > $W/pprof.txt 2>&1; pack ;;
     mpre) mj bench --batches 1 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-set engine.precompile=true --sweep-out $W/fig5_mpre --out $W/bench_mpre.json --quiet ;;
     pcomp) i=0  # one planar program (16,384 cases) compiled cold under XLA flags that may shorten the compile

@@ -215,10 +215,12 @@ def _signature(args) -> tuple:
 class Programs:
     """The compiled chunk programs of one rollout setup (walker and ``make_chunk``'s arguments), one per
     input signature (batch size, device placement). A program is compiled on first use, or ahead of
-    it (:meth:`ahead`): lowered on the calling thread, in order (so each program's text, and with it
-    its persistent-cache key, is the same in every run), then compiled in a background thread. XLA
-    compiles with the GIL released, so programs compiled ahead compile side by side and beside the
-    device's work (the steady states, the first bucket's chunks).
+    it (:meth:`ahead`): lowered one after another, in order (so each program's text, and with it its
+    persistent-cache key, is the same in every run), on the calling thread or (``background=True``) on
+    one lowering thread, then compiled in background threads. XLA compiles with the GIL released, so
+    programs compiled ahead compile side by side and beside the device's work (the steady states, the
+    first bucket's chunks); lowering in the background also frees the caller at once (tracing is
+    Python, the steady states' host loop mostly waits on the device).
 
     ``compile_s``: the sum of every program's own compile latency (programs compiled side by side each
     count their own wall time, so this is more than the CPU time when they contend); ``misses``:
@@ -233,6 +235,7 @@ class Programs:
         self.jitted = jax.jit(make_chunk(w, chunk_steps, recorder, tuple(lags), unroll))
         self._futures: dict[tuple, Any] = {}
         self._pool = None
+        self._lowerer = None  # the one thread that lowers programs compiled ahead in the background
         self._lock = threading.Lock()
         self.compile_s = 0.0
         self._ahead = False  # some program was compiled ahead (from then on, one compiled on demand is a miss)
@@ -252,8 +255,9 @@ class Programs:
             self.compile_s += time.perf_counter() - t0
         return fn, lowered
 
-    def ahead(self, args_list) -> None:
-        """Start compiling a program for each argument tuple (arrays or ``jax.ShapeDtypeStruct``)."""
+    def ahead(self, args_list, background: bool = False) -> None:
+        """Start compiling a program for each argument tuple (arrays or ``jax.ShapeDtypeStruct``);
+        ``background``: lower them on the lowering thread too, and return at once."""
         import concurrent.futures
         todo = [(k, a) for k, a in ((_signature(a), a) for a in args_list) if k not in self._futures]
         if not todo:
@@ -261,8 +265,14 @@ class Programs:
         if self._pool is None:
             self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(todo)),
                                                                thread_name_prefix="mjx-walker-compile")
+        if background and self._lowerer is None:
+            self._lowerer = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjx-walker-lower")
         for k, a in todo:
-            self._futures[k] = self._pool.submit(self._compile, self._lower(a))
+            if background:  # one lowering thread keeps the order; each compile waits for its own lowering
+                lowering = self._lowerer.submit(self._lower, a)
+                self._futures[k] = self._pool.submit(lambda lo=lowering: self._compile(lo.result()))
+            else:
+                self._futures[k] = self._pool.submit(self._compile, self._lower(a))
         self._ahead = True
 
     def get(self, args, foreseen: bool = True):
@@ -281,9 +291,11 @@ class Programs:
     def close(self, wait: bool = True) -> None:
         """Drop compiles not yet started; ``wait``: also wait for the running ones (False: let them finish
         in the background, e.g. after an interrupt, so nothing waits on a compile whose result is unused)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=wait, cancel_futures=True)
-            self._pool = None
+        for name in ("_lowerer", "_pool"):  # lowerings first: a compile waits for its lowering
+            pool = getattr(self, name)
+            if pool is not None:
+                pool.shutdown(wait=wait, cancel_futures=True)
+                setattr(self, name, None)
 
     def __enter__(self) -> "Programs":
         return self
@@ -362,13 +374,15 @@ def _ahead_args(p, s, snap, sizes, devices_for, max_block) -> list[tuple]:
 
 def compile_ahead(programs: Programs, p, s, snapshot=None, *, compact: bool = False, devices=None,
                   min_bucket: int | None = None, host_below: int = 0, host_devices=None,
-                  max_block: int | None = None) -> None:
+                  max_block: int | None = None, background: bool = False) -> None:
     """Start compiling, in ``programs``' threads, every program a later ``rollout(w, p, s, ...,
     programs=programs)`` with these arguments will need (``p``, ``s``: the batch, or arrays of its
-    shapes and dtypes; ``snapshot``: the rollout's ``snapshot`` argument)."""
+    shapes and dtypes; ``snapshot``: the rollout's ``snapshot`` argument; ``background``: lower them in
+    a thread too, see :meth:`Programs.ahead`)."""
     plan = _plan(int(np.shape(s.step)[0]), devices, host_below, host_devices, min_bucket)
     snap = tuple(s for _ in snapshot_lags(snapshot)) or None
-    programs.ahead(_ahead_args(p, s, snap, plan.sizes if compact else [plan.Bp], plan.devices_for, max_block))
+    programs.ahead(_ahead_args(p, s, snap, plan.sizes if compact else [plan.Bp], plan.devices_for, max_block),
+                   background=background)
 
 
 def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int | None = None,

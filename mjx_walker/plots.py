@@ -323,13 +323,14 @@ def _label(sel: dict, n_configs: int) -> str:
     return ", ".join(parts)
 
 
-def fig5(ds, path) -> None:
+def fig5(ds, path, rows: list[dict] | None = None) -> None:
     """Paper Fig. 5: per reset mode, the stable region between the backward (lower) and forward (upper)
     limits against push timing. No-reset limits drawn faintly in the other panels; non-contiguous
-    survived sets (x) and limits at the edge of the grid (^, v) marked. Reads the results only."""
+    survived sets (x) and limits at the edge of the grid (^, v) marked. Reads the results only
+    (``rows``: ``results.boundaries(ds)`` when the caller has them already)."""
     from .results import boundaries
 
-    rows = boundaries(ds)
+    rows = boundaries(ds) if rows is None else rows
     modes = [str(m) for m in ds["mode"].values]
     series = _series(ds)
     n_cfg = ds.sizes["config"]

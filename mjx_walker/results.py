@@ -308,8 +308,8 @@ def write_derived(ds, out: str | Path) -> None:
     from . import plots
 
     out = Path(out)
-    write_boundaries(ds, out / "boundaries.csv")
-    plots.fig5(ds, out / "fig5.png")
+    rows = write_boundaries(ds, out / "boundaries.csv")
+    plots.fig5(ds, out / "fig5.png", rows)
 
 
 def compare(a, b) -> dict:

@@ -488,7 +488,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
                 ds = None
         if eng.precompile and ds is None:  # the rollout's shapes are known before its steady states are
             tmpl = make_cases(sw, steady_mod.template(w, sw.variants, sw.spec.modes, orbit_lag_steps(sw)))
-            engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below)
+            engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
+                                 background=True)  # lowered beside the steady states, not before them
         t_steady = time.perf_counter()
         if st is None:
             log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "

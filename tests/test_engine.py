@@ -108,10 +108,13 @@ def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
         engine.rollout(dw, p, s, 3000, programs=progs, unroll=2, **kw)
     sizes = sorted(set(ref.info["batch_sizes"]), reverse=True)
     devs = engine._Devices()
-    progs.ahead([(engine.abstract(p, n, devs), engine.abstract(s, n, devs), None) for n in sizes])
+    args = [(engine.abstract(p, n, devs), engine.abstract(s, n, devs), None) for n in sizes]
+    progs.ahead(args, background=True)  # lowered on the lowering thread, as the sweep does
     again = engine.rollout(dw, p, s, 3000, programs=progs, **kw)
     assert again.info["precompile_misses"] == 0 and progs.misses == 0
     np.testing.assert_array_equal(again.state.qpos, ref.state.qpos)
+    # a program lowered in the background is the one the calling thread lowers (same persistent-cache key)
+    assert progs.get(args[-1])[1].as_text() == progs.jitted.lower(*args[-1]).as_text()
     with pytest.raises(ValueError, match="another walker"):
         engine.rollout(walker.make_walker(default_cfg), p, s, 3000, programs=progs, **kw)
     progs.close()
