@@ -191,6 +191,16 @@ class _Devices:
         return jax.tree_util.tree_map(lambda x: self.put(x) if getattr(x, "size", 1) == 0 else x, tree)
 
 
+def _ended(host_p: WalkerParams, cur_idx: np.ndarray, bs: State) -> np.ndarray:
+    """:func:`~mjx_walker.state.done` of the current bucket, on the host: its three fields fetched, the
+    stop steps already there. (On the device, as eager ops, each new bucket shape compiled three small
+    programs first: about 0.13 s per bucket.)"""
+    import types
+    o, st, acc = (np.asarray(x) for x in jax.device_get((bs.outcome, bs.step, bs.accepted)))
+    return np.asarray(done(types.SimpleNamespace(stop_step=np.asarray(host_p.stop_step)[cur_idx]),
+                           types.SimpleNamespace(outcome=o, step=st, accepted=acc)))
+
+
 def _has_lapack(lowered) -> bool:
     try:
         text = lowered.as_text()
@@ -535,7 +545,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             t0, c0 = time.perf_counter(), info["compile_s"]
             bs, bsn, rec = run_chunk(bp, bs, bsn)
             bs, bsn = dev.fix(bs), dev.fix(bsn)
-            ended = np.asarray(done(bp, bs))  # waits for the chunk
+            ended = _ended(host_p, cur_idx, bs)  # waits for the chunk
             dt_chunk = time.perf_counter() - t0 - (info["compile_s"] - c0)  # compile is timed apart
             info["run_s"] += dt_chunk
             info["chunk_run_s"].append(round(dt_chunk, 4))
