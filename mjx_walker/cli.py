@@ -185,8 +185,9 @@ def _cpu_devices() -> None:
 def _compile_cache() -> None:
     """A persistent XLA compilation cache, so that a second run of the same sweep (or a resumed one) does
     not compile again: ``$MJX_WALKER_CACHE_DIR`` (``0``: off), else ``$XDG_CACHE_HOME/mjx-walker/xla`` or
-    ``~/.cache/mjx-walker/xla``. JAX's own ``JAX_COMPILATION_CACHE_DIR`` takes precedence. Only programs that
-    took more than a second to compile are kept."""
+    ``~/.cache/mjx-walker/xla``. JAX's own ``JAX_COMPILATION_CACHE_DIR`` takes precedence. Programs that
+    took at least 0.1 s to compile are kept (JAX's default, 1 s, leaves out the initial states' program,
+    compiled again in every run: about 0.45 s on a 2-core CPU), eager one-op programs are not."""
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return
     d = os.environ.get("MJX_WALKER_CACHE_DIR", "")
@@ -202,7 +203,7 @@ def _compile_cache() -> None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", d)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -72,14 +72,37 @@ def _hc_sample(w, p, s):
     return dict(step=s.step, n_hc=s.n_hc[0], last_hc=s.last_hc[0], outcome=s.outcome)
 
 
-def template(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], orbit_lag: int = 0) -> Steady:
+def _steps(spec: SteadySpec, dt: float) -> tuple[int, int, int]:
+    """(settle, total, every): steps walked without reset, steps in all, and the record interval (about
+    5 ms, dividing ``total``)."""
+    settle = steps_of("steady.settle_s", spec.settle_s, dt)
+    total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
+    every = max(1, int(round(0.005 / dt)))
+    while total % every:
+        every -= 1
+    return settle, total, every
+
+
+def start(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec):
+    """``(p, s)``: the steady-state rollout's batch, every (config, mode) pair config-major (host
+    arrays): parameters with the mode switched on after ``settle_s`` and the end after
+    ``after_switch_s`` more, and the initial states (``walker.init_state``). Computed once per sweep:
+    :func:`template` takes its shapes, :func:`run` starts from it."""
+    settle, total, _ = _steps(spec, w.dt)
+    plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * w.dt, stop_s=total * w.dt, xp=np)
+             for c in cfgs for m in modes]
+    if spec.delays_at_switch:
+        plist = [q.replace(delay_start=np.int32(settle)) for q in plist]
+    p = engine.batch(plist)
+    return p, engine.init_batch(w, p)
+
+
+def template(batch, orbit_lag: int = 0) -> Steady:
     """A :class:`Steady` of the right shapes and dtypes but no simulation (zero states at step 0, no
-    measured cycle): what the sweep builds its batch from to compile the rollout before the steady
-    states exist (``engine.precompile``). Its values mean nothing."""
-    p = engine.batch([walker.params_from_config(c, reset=m, xp=np) for c in cfgs for m in modes])
-    shapes = jax.eval_shape(jax.vmap(lambda q: walker.init_state(w, q)), p)
-    s = jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
-    n = len(cfgs) * len(modes)
+    measured cycle), from :func:`start`'s batch: what the sweep builds its batch from to compile the
+    rollout before the steady states exist (``engine.precompile``). Its values mean nothing."""
+    s = jax.tree_util.tree_map(lambda a: np.zeros(np.shape(a), np.asarray(a).dtype), batch[1])
+    n = int(np.shape(s.step)[0])
     nan = np.full(n, np.nan)
     return Steady(state=s, cycle_s=nan, change_pct=nan, strides_s=np.full((n, MAX_STRIDES), np.nan),
                   converged=np.zeros(n, bool), walking=np.zeros(n, bool), outcome=np.zeros(n, np.int32),
@@ -87,27 +110,18 @@ def template(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...],
 
 
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
-        progress=None, host_below: int = 0, orbit_lag: int = 0, unroll: int = 1) -> Steady:
+        progress=None, host_below: int = 0, orbit_lag: int = 0, unroll: int = 1, batch=None) -> Steady:
     """Steady states of every (config, mode) pair, config-major, in one batched rollout
     (``host_below``, ``unroll``: see :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag``
-    steps after the latest right heel contact."""
+    steps after the latest right heel contact. ``batch``: :func:`start`'s, if already computed."""
     dt = w.dt
-    settle = steps_of("steady.settle_s", spec.settle_s, dt)
-    total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
-    every = max(1, int(round(0.005 / dt)))
-    while total % every:
-        every -= 1
-    plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * dt, stop_s=total * dt, xp=np)
-             for c in cfgs for m in modes]
-    if spec.delays_at_switch:
-        plist = [q.replace(delay_start=np.int32(settle)) for q in plist]
-    p = engine.batch(plist)
-    s = engine.init_batch(w, p)
+    settle, total, every = _steps(spec, dt)
+    p, s = batch if batch is not None else start(w, cfgs, modes, spec)
     res = engine.rollout(w, p, s, total, recorder=engine.Recorder(every, _hc_sample),
                          snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()),
                          progress=progress, host_below=host_below, unroll=unroll)
     rec = res.records
-    n = len(plist)
+    n = int(np.shape(s.step)[0])
     strides = np.full((n, MAX_STRIDES), np.nan)
     cycle = np.full(n, np.nan)
     change = np.full(n, np.nan)

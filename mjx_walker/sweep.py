@@ -486,8 +486,10 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             ds = results.open_results(grid_file)
             if ds.attrs.get("fingerprint") != fp:
                 ds = None
+        first = None  # the steady states' batch: its shapes are the template's, its states their start
         if eng.precompile and ds is None:  # the rollout's shapes are known before its steady states are
-            tmpl = make_cases(sw, steady_mod.template(w, sw.variants, sw.spec.modes, orbit_lag_steps(sw)))
+            first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
+            tmpl = make_cases(sw, steady_mod.template(first, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
                                  background=True)  # lowered beside the steady states, not before them
         t_steady = time.perf_counter()
@@ -496,7 +498,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
                 f"{sw.spec.steady.settle_s:g} s + {sw.spec.steady.after_switch_s:g} s")
             bar = progress.Bar("steady", enabled=progress_bar)
             st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
-                                host_below=eng.host_below, orbit_lag=orbit_lag_steps(sw), unroll=eng.unroll)
+                                host_below=eng.host_below, orbit_lag=orbit_lag_steps(sw), unroll=eng.unroll,
+                                batch=first)
             bar.close()
             results.save_steady(out / "steady.npz", st, sw, fp)
         bad = [(i, n) for i, n in enumerate(st.converged) if not n]
