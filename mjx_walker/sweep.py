@@ -23,8 +23,10 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
+import importlib
 import itertools
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -443,6 +445,14 @@ def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
                  onset_steps=np.asarray(onsets), push_steps=np.asarray(pushes), horizon_steps=horizon)
 
 
+def _import_quietly(name: str) -> None:
+    """Import a module ahead of its use; a failure is left to that use to report."""
+    try:
+        importlib.import_module(name)
+    except Exception:  # noqa: BLE001 (the real import, later, raises it)
+        pass
+
+
 def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,
         interrupt_after_chunks: int | None = None):
     """Run (or resume) a sweep into ``out_dir``; returns the results as an ``xarray.Dataset``.
@@ -514,6 +524,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
         steps = int(cases.onset_steps.max()) + cases.horizon_steps
         if ds is None:
+            # The plotting module (matplotlib: about 0.6 s) is imported while the device steps the cases.
+            threading.Thread(target=_import_quietly, args=(f"{__package__}.plots",), daemon=True).start()
             bar = progress.Bar("sweep", enabled=progress_bar)
             t_run = time.perf_counter()
             try:
