@@ -139,6 +139,7 @@ def build(sw, st, cases, final, info: dict, fp: str):
         "steady_compile_s": float(info.get("steady_compile_s", np.nan)),
         "compile_work_s": float(info.get("compile_work_s", np.nan)), "precompile": int(spec.engine.precompile),
         "precompile_misses": int(info.get("precompile_misses", 0)),
+        "steady_precompile_misses": int(info.get("steady_precompile_misses", 0)),
         # host phases of the sweep's wall: before the steady states, the steady-state call (its batch
         # built, compiled and run, saved), building the sweep's batch
         **{k: float(info.get(k, np.nan)) for k in ("prepare_s", "steady_call_s", "cases_s")},

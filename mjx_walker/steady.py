@@ -109,17 +109,38 @@ def template(batch, orbit_lag: int = 0) -> Steady:
                   hc_step=np.zeros(n, np.int64), wall_s=0.0, info={}, orbit_state=(s,) * 3, orbit_lag=int(orbit_lag))
 
 
+def _setup(w: walker.Walker, spec: SteadySpec, orbit_lag: int) -> dict:
+    """The steady-state rollout's own arguments: its steps, chunk, recorder and snapshot lags."""
+    _, total, every = _steps(spec, w.dt)
+    return dict(steps=total, chunk_steps=engine.chunking(total, int(round(1.0 / w.dt)), every)[0],
+                recorder=engine.Recorder(every, _hc_sample),
+                snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()))
+
+
+def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0, unroll: int = 1,
+                  host_below: int = 0) -> engine.Programs:
+    """The steady-state rollout's program for :func:`start`'s ``batch``, lowered now (on this thread) and
+    compiling in a thread: pass it to :func:`run` as ``programs`` (a sweep lowers its own programs only
+    after this one, so that their tracing does not slow the steady states' start)."""
+    kw = _setup(w, spec, orbit_lag)
+    programs = engine.Programs(w, kw["chunk_steps"], kw["recorder"], kw["snapshot"], unroll)
+    engine.compile_ahead(programs, *batch, kw["snapshot"], host_below=host_below)
+    return programs
+
+
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
-        progress=None, host_below: int = 0, orbit_lag: int = 0, unroll: int = 1, batch=None) -> Steady:
+        progress=None, host_below: int = 0, orbit_lag: int = 0, unroll: int = 1, batch=None,
+        programs: engine.Programs | None = None) -> Steady:
     """Steady states of every (config, mode) pair, config-major, in one batched rollout
     (``host_below``, ``unroll``: see :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag``
-    steps after the latest right heel contact. ``batch``: :func:`start`'s, if already computed."""
+    steps after the latest right heel contact. ``batch``: :func:`start`'s, if already computed;
+    ``programs``: :func:`compile_ahead`'s."""
     dt = w.dt
     settle, total, every = _steps(spec, dt)
     p, s = batch if batch is not None else start(w, cfgs, modes, spec)
-    res = engine.rollout(w, p, s, total, recorder=engine.Recorder(every, _hc_sample),
-                         snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()),
-                         progress=progress, host_below=host_below, unroll=unroll)
+    kw = _setup(w, spec, orbit_lag)
+    res = engine.rollout(w, p, s, kw.pop("steps"), **kw, progress=progress, host_below=host_below, unroll=unroll,
+                         programs=programs)
     rec = res.records
     n = int(np.shape(s.step)[0])
     strides = np.full((n, MAX_STRIDES), np.nan)

@@ -20,6 +20,7 @@ recomputed. The Python API: ``spec = load(path); ds = run(spec, out_dir)``.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import hashlib
@@ -489,16 +490,20 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     st = results.load_steady(out / "steady.npz", fp) if (resume and (out / "steady.npz").is_file()) else None
     eng = sw.spec.engine
     chunk = max(1, steps_of("engine.chunk_s", eng.chunk_s, sw.dt))
-    with engine.Programs(w, chunk, unroll=eng.unroll) as programs:  # its compile threads end with the run
+    with contextlib.ExitStack() as stack:  # the programs' compile threads end with the run
+        programs = stack.enter_context(engine.Programs(w, chunk, unroll=eng.unroll))
         grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
         ds = None
         if resume and grid_file.is_file():
             ds = results.open_results(grid_file)
             if ds.attrs.get("fingerprint") != fp:
                 ds = None
-        first = None  # the steady states' batch: its shapes are the template's, its states their start
+        first = steady_programs = None  # the steady states' batch (the template's shapes, their start), program
         if eng.precompile and ds is None:  # the rollout's shapes are known before its steady states are
             first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
+            if st is None:  # the steady states' program first: the rollout's are lowered while it runs
+                steady_programs = stack.enter_context(steady_mod.compile_ahead(
+                    w, first, sw.spec.steady, orbit_lag_steps(sw), eng.unroll, eng.host_below))
             tmpl = make_cases(sw, steady_mod.template(first, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
                                  background=True)  # lowered beside the steady states, not before them
@@ -509,7 +514,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             bar = progress.Bar("steady", enabled=progress_bar)
             st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
                                 host_below=eng.host_below, orbit_lag=orbit_lag_steps(sw), unroll=eng.unroll,
-                                batch=first)
+                                batch=first, programs=steady_programs)
             bar.close()
             results.save_steady(out / "steady.npz", st, sw, fp)
         bad = [(i, n) for i, n in enumerate(st.converged) if not n]
@@ -538,6 +543,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
                 bar.close()
             info = dict(res.info, **phases, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
                         steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
+                        steady_precompile_misses=st.info.get("precompile_misses", 0),
                         peak_bytes=engine.peak_device_bytes())
             ds = results.build(sw, st, cases, res.state, info, fp)
             if sw.spec.method == "bisect":

@@ -291,11 +291,13 @@ def test_restart_on_host_arrays_equals_the_device_restart(smoke):
 
 
 def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path):
-    """``engine.precompile`` (the default): the rollout's programs are compiled from a template batch
-    while the steady states run. The template has the real batch's shapes (nothing compiled on demand)
-    and the results are the arrays of a run that compiles each program when it is first needed."""
+    """``engine.precompile`` (the default): the steady states' program is compiled ahead, then the
+    rollout's from a template batch while the steady states run. The template has the real batch's
+    shapes (nothing compiled on demand, in either rollout) and the results are the arrays of a run that
+    compiles each program when it is first needed."""
     sw, dm = multi
     assert sw.spec.engine.precompile and dm.attrs["precompile"] == 1 and dm.attrs["precompile_misses"] == 0
+    assert dm.attrs["steady_precompile_misses"] == 0
     assert dm.attrs["compile_work_s"] > 0
     serial = sweep.load(text_=sw.source, overrides=["engine.precompile=false"])
     ds = sweep.run(serial, tmp_path / "serial", progress_bar=False)
