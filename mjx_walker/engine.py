@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -222,6 +223,13 @@ def _signature(args) -> tuple:
                         place(getattr(x, "sharding", None))) for x in leaves)
 
 
+_LOWERING = threading.Lock()
+"""Held while a program is lowered (traced to its module). Lowerings that run at once in several threads
+can number a program's private functions differently from run to run, and so miss the persistent
+compile cache on a warm start; with programs lowered on a background thread (:meth:`Programs.ahead`)
+and on demand on the calling thread, this keeps them one at a time."""
+
+
 class Programs:
     """The compiled chunk programs of one rollout setup (walker and ``make_chunk``'s arguments), one per
     input signature (batch size, device placement). A program is compiled on first use, or ahead of
@@ -239,7 +247,6 @@ class Programs:
 
     def __init__(self, w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
                  lags: tuple[int, ...] = (), unroll: int = 1):
-        import threading
         self.w = w
         self.setup = (chunk_steps, recorder, tuple(lags), unroll)
         self.jitted = jax.jit(make_chunk(w, chunk_steps, recorder, tuple(lags), unroll))
@@ -253,7 +260,8 @@ class Programs:
 
     def _lower(self, args):
         t0 = time.perf_counter()
-        lowered = self.jitted.lower(*args)
+        with _LOWERING:  # one lowering at a time in the process, whichever thread asks
+            lowered = self.jitted.lower(*args)
         with self._lock:
             self.compile_s += time.perf_counter() - t0
         return lowered
@@ -291,6 +299,8 @@ class Programs:
         import concurrent.futures
         k = _signature(args)
         fut = self._futures.get(k)
+        if fut is not None and fut.cancelled():  # dropped by close() before it started: compile it now
+            fut = None
         if fut is None:
             self.misses += self._ahead and foreseen
             fut = concurrent.futures.Future()
@@ -299,8 +309,9 @@ class Programs:
         return fut.result()
 
     def close(self, wait: bool = True) -> None:
-        """Drop compiles not yet started; ``wait``: also wait for the running ones (False: let them finish
-        in the background, e.g. after an interrupt, so nothing waits on a compile whose result is unused)."""
+        """Drop the lowerings and compiles not yet started (a later :meth:`get` of one compiles it on
+        demand); ``wait``: also wait for the running ones (False: let them finish in the background, e.g.
+        after an interrupt, so nothing waits on a compile whose result is unused)."""
         for name in ("_lowerer", "_pool"):  # lowerings first: a compile waits for its lowering
             pool = getattr(self, name)
             if pool is not None:

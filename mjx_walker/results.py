@@ -140,8 +140,9 @@ def build(sw, st, cases, final, info: dict, fp: str):
         "compile_work_s": float(info.get("compile_work_s", np.nan)), "precompile": int(spec.engine.precompile),
         "precompile_misses": int(info.get("precompile_misses", 0)),
         "steady_precompile_misses": int(info.get("steady_precompile_misses", 0)),
-        # host phases of the sweep's wall: before the steady states, the steady-state call (its batch
-        # built, compiled and run, saved), building the sweep's batch
+        # host phases of the sweep's wall: before the steady states (with engine.precompile: their batch
+        # built and their program lowered too; steady_compile_s is then only the wait for its compile),
+        # the steady-state call (run, analysed, saved), building the sweep's batch
         **{k: float(info.get(k, np.nan)) for k in ("prepare_s", "steady_call_s", "cases_s")},
         "steps_computed": steps_c, "steps_per_s": steps_c / run_s if run_s > 0 else np.nan,
         "case_s_decided_per_wall_s": decided / float(info.get("rollout_wall_s", np.nan)),

@@ -136,7 +136,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     steps after the latest right heel contact. ``batch``: :func:`start`'s, if already computed;
     ``programs``: :func:`compile_ahead`'s."""
     dt = w.dt
-    settle, total, every = _steps(spec, dt)
+    settle = _steps(spec, dt)[0]
     p, s = batch if batch is not None else start(w, cfgs, modes, spec)
     kw = _setup(w, spec, orbit_lag)
     res = engine.rollout(w, p, s, kw.pop("steps"), **kw, progress=progress, host_below=host_below, unroll=unroll,

@@ -500,7 +500,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
                 ds = None
         first = steady_programs = None  # the steady states' batch (the template's shapes, their start), program
         if eng.precompile and ds is None:  # the rollout's shapes are known before its steady states are
-            first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
+            # (resumed steady states: they are the template, nothing to start from)
+            first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady) if st is None else (None, st.state)
             if st is None:  # the steady states' program first: the rollout's are lowered while it runs
                 steady_programs = stack.enter_context(steady_mod.compile_ahead(
                     w, first, sw.spec.steady, orbit_lag_steps(sw), eng.unroll, eng.host_below))
