@@ -18,12 +18,12 @@ import tempfile
 PHASES = ("prepare_s", "steady_call_s", "steady_wall_s", "steady_compile_s", "rollout_wall_s", "run_s", "compile_s")
 
 CHILD = r"""
-import json, shutil, sys, time
+import json, os, shutil, sys, time
 import jax
 jax.config.update("jax_enable_x64", False)
-jax.config.update("jax_compilation_cache_dir", sys.argv[1])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)  # as the CLI sets it
-from mjx_walker import sweep
+os.environ["MJX_WALKER_CACHE_DIR"] = sys.argv[1]
+from mjx_walker import cli, sweep
+cli._compile_cache()  # the CLI's persistent cache, as a sweep from the command line has it
 sw = sweep.load(sweep.resolve_sweep(sys.argv[2]), overrides=json.loads(sys.argv[3]))
 shutil.rmtree(sys.argv[4], ignore_errors=True)
 t = time.perf_counter()

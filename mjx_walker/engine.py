@@ -36,6 +36,7 @@ import math
 import signal
 import threading
 import time
+import types
 from pathlib import Path
 from typing import Any, Callable
 
@@ -192,14 +193,14 @@ class _Devices:
         return jax.tree_util.tree_map(lambda x: self.put(x) if getattr(x, "size", 1) == 0 else x, tree)
 
 
-def _ended(host_p: WalkerParams, cur_idx: np.ndarray, bs: State) -> np.ndarray:
-    """:func:`~mjx_walker.state.done` of the current bucket, on the host: its three fields fetched, the
-    stop steps already there. (On the device, as eager ops, each new bucket shape compiled three small
-    programs first: about 0.13 s per bucket.)"""
-    import types
+def _ended(host_p: WalkerParams, cur_idx: np.ndarray, bs: State) -> tuple[np.ndarray, np.ndarray]:
+    """``(ended, step)`` of the current bucket, on the host: :func:`~mjx_walker.state.done` from its
+    three fields fetched and the stop steps already there (on the device, as eager ops, each new bucket
+    shape compiled three small programs first: about 0.13 s per bucket), and the step fetched with them."""
     o, st, acc = (np.asarray(x) for x in jax.device_get((bs.outcome, bs.step, bs.accepted)))
-    return np.asarray(done(types.SimpleNamespace(stop_step=np.asarray(host_p.stop_step)[cur_idx]),
-                           types.SimpleNamespace(outcome=o, step=st, accepted=acc)))
+    ended = done(types.SimpleNamespace(stop_step=np.asarray(host_p.stop_step)[cur_idx]),
+                 types.SimpleNamespace(outcome=o, step=st, accepted=acc))
+    return np.asarray(ended), st
 
 
 def _has_lapack(lowered) -> bool:
@@ -556,7 +557,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             t0, c0 = time.perf_counter(), info["compile_s"]
             bs, bsn, rec = run_chunk(bp, bs, bsn)
             bs, bsn = dev.fix(bs), dev.fix(bsn)
-            ended = _ended(host_p, cur_idx, bs)  # waits for the chunk
+            ended, step_now = _ended(host_p, cur_idx, bs)  # waits for the chunk
             dt_chunk = time.perf_counter() - t0 - (info["compile_s"] - c0)  # compile is timed apart
             info["run_s"] += dt_chunk
             info["chunk_run_s"].append(round(dt_chunk, 4))
@@ -575,7 +576,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             info["active_per_chunk"].append(int(run.sum()))
             if progress is not None:
                 work = need.copy()  # an ended case's work is done
-                steps_now = np.asarray(bs.step).astype(np.int64)[:n_valid][run]
+                steps_now = step_now.astype(np.int64)[:n_valid][run]
                 work[valid[run]] = np.minimum(steps_now - start_step[valid[run]], need[valid[run]])
                 progress({"cases": B, "ended": int(B - run.sum()), "steps_done": int(work[:B].sum()),
                           "steps_total": int(need[:B].sum()), "dt": w.dt, "chunk": k, "chunks": n_chunks,

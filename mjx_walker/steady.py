@@ -87,7 +87,7 @@ def start(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], sp
     """``(p, s)``: the steady-state rollout's batch, every (config, mode) pair config-major (host
     arrays): parameters with the mode switched on after ``settle_s`` and the end after
     ``after_switch_s`` more, and the initial states (``walker.init_state``). Computed once per sweep:
-    :func:`template` takes its shapes, :func:`run` starts from it."""
+    :func:`template` takes the states' shapes, :func:`run` starts from it."""
     settle, total, _ = _steps(spec, w.dt)
     plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * w.dt, stop_s=total * w.dt, xp=np)
              for c in cfgs for m in modes]
@@ -97,11 +97,12 @@ def start(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], sp
     return p, engine.init_batch(w, p)
 
 
-def template(batch, orbit_lag: int = 0) -> Steady:
+def template(states, orbit_lag: int = 0) -> Steady:
     """A :class:`Steady` of the right shapes and dtypes but no simulation (zero states at step 0, no
-    measured cycle), from :func:`start`'s batch: what the sweep builds its batch from to compile the
-    rollout before the steady states exist (``engine.precompile``). Its values mean nothing."""
-    s = jax.tree_util.tree_map(lambda a: np.zeros(np.shape(a), np.asarray(a).dtype), batch[1])
+    measured cycle), shaped as ``states`` (:func:`start`'s initial states, or resumed steady states):
+    what the sweep builds its batch from to compile the rollout before the steady states exist
+    (``engine.precompile``). Its values mean nothing."""
+    s = jax.tree_util.tree_map(lambda a: np.zeros(np.shape(a), np.asarray(a).dtype), states)
     n = int(np.shape(s.step)[0])
     nan = np.full(n, np.nan)
     return Steady(state=s, cycle_s=nan, change_pct=nan, strides_s=np.full((n, MAX_STRIDES), np.nan),

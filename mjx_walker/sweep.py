@@ -498,14 +498,13 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             ds = results.open_results(grid_file)
             if ds.attrs.get("fingerprint") != fp:
                 ds = None
-        first = steady_programs = None  # the steady states' batch (the template's shapes, their start), program
+        first = steady_programs = None  # the steady states' batch (their start, the template's shapes), program
         if eng.precompile and ds is None:  # the rollout's shapes are known before its steady states are
-            # (resumed steady states: they are the template, nothing to start from)
-            first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady) if st is None else (None, st.state)
             if st is None:  # the steady states' program first: the rollout's are lowered while it runs
+                first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
                 steady_programs = stack.enter_context(steady_mod.compile_ahead(
                     w, first, sw.spec.steady, orbit_lag_steps(sw), eng.unroll, eng.host_below))
-            tmpl = make_cases(sw, steady_mod.template(first, orbit_lag_steps(sw)))
+            tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
                                  background=True)  # lowered beside the steady states, not before them
         t_steady = time.perf_counter()
