@@ -80,10 +80,16 @@ for stage in "$@"; do
                 --set engine.accept_on_orbit=true --set sim.dynamics=planar --set engine.precompile=true 2>&1 | tail -5 | tee -a $W/log.txt
               python3 -c "import pstats; s=pstats.Stats('$W/pprof.out'); s.sort_stats('cumtime').print_stats(70); s.sort_stats('tottime').print_stats(40)" \
                 > $W/pprof.txt 2>&1; pack ;;
-    ffast|ffast2|ffasth) # sweeps/fig5_fast.toml (planar, 1 ms implicit, early acceptance): ffast cold, ffast2 warm, ffasth host_below ${HOST_BELOW:-16}
+    ffast|ffast2|ffasth|fflean|fflean2|ffhost|ffhost2) # sweeps/fig5_fast.toml (planar, 1 ms implicit, early acceptance):
+              # ffast cold, ffast2 warm, ffasth host_below ${HOST_BELOW:-16}, fflean(2) engine.lean_steady on (its new
+              # programs cold, then warm), ffhost(2) lean with
+              # engine.host_below ${HOST_BELOW:-16} (the steady states and the last cases on one CPU device)
               extra=""; [ $stage = ffasth ] && extra="--sweep-set engine.host_below=${HOST_BELOW:-16}"
+              case $stage in fflean*) extra="--sweep-set engine.lean_steady=true" ;;
+                ffhost*) extra="--sweep-set engine.lean_steady=true --sweep-set engine.host_below=${HOST_BELOW:-16}" ;; esac
               mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --set sim.dt_s=0.001 \
                 --set sim.contact_damping=implicit --sweep fig5_fast $extra --sweep-out $W/fig5_$stage --out $W/bench_$stage.json --quiet ;;
+    svar) run python3 benchmarks/steady_variants.py --sweep fig5_fast --every 5 100 1000 --out $W/steady_variants.json ;;
     mpre) mj bench --batches 1 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-set engine.precompile=true --sweep-out $W/fig5_mpre --out $W/bench_mpre.json --quiet ;;
     pcomp) i=0  # one planar program (16,384 cases) compiled cold under XLA flags that may shorten the compile

@@ -367,6 +367,9 @@ def _plan(B: int, devices, host_below: int, host_devices, min_bucket: int | None
     if host_below:
         hd = list(host_devices) if host_devices is not None else jax.devices("cpu")
         if hd != main.devices:
+            if host_devices is None:  # a CPU device per 64 host cases at least: a few cases gain nothing
+                # from more devices (one core each), and 4 cases padded over 16 forced devices run slower
+                hd = hd[:max(1, min(len(hd), host_below // MIN_BUCKET["cpu"]))]
             host = _Devices(hd)
     host_cap = _pad_to(host_below, host.n) if host is not None else 0
     top = host if (host is not None and B <= host_cap) else main

@@ -12,6 +12,7 @@ are kept, so anyone can see the cycle stop changing.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import numpy as np
@@ -72,12 +73,20 @@ def _hc_sample(w, p, s):
     return dict(step=s.step, n_hc=s.n_hc[0], last_hc=s.last_hc[0], outcome=s.outcome)
 
 
-def _steps(spec: SteadySpec, dt: float) -> tuple[int, int, int]:
+LEAN_RECORD_S = 0.1
+"""Lean steady states: heel-contact samples about this far apart (exact while a foot's heel contacts are
+further apart than that: checked)."""
+TAIL_CYCLES = 3
+"""Lean steady states: the snapshots are kept in whole chunks at the end holding this many nominal
+cycles and the orbit lag (two strides and the lag are needed: see :func:`run`)."""
+
+
+def _steps(spec: SteadySpec, dt: float, lean: bool = False) -> tuple[int, int, int]:
     """(settle, total, every): steps walked without reset, steps in all, and the record interval (about
-    5 ms, dividing ``total``)."""
+    5 ms, or :data:`LEAN_RECORD_S` if ``lean``, dividing ``total``)."""
     settle = steps_of("steady.settle_s", spec.settle_s, dt)
     total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
-    every = max(1, int(round(0.005 / dt)))
+    every = max(1, int(round((LEAN_RECORD_S if lean else 0.005) / dt)))
     while total % every:
         every -= 1
     return settle, total, every
@@ -110,68 +119,149 @@ def template(states, orbit_lag: int = 0) -> Steady:
                   hc_step=np.zeros(n, np.int64), wall_s=0.0, info={}, orbit_state=(s,) * 3, orbit_lag=int(orbit_lag))
 
 
-def _setup(w: walker.Walker, spec: SteadySpec, orbit_lag: int) -> dict:
-    """The steady-state rollout's own arguments: its steps, chunk, recorder and snapshot lags."""
-    _, total, every = _steps(spec, w.dt)
-    return dict(steps=total, chunk_steps=engine.chunking(total, int(round(1.0 / w.dt)), every)[0],
-                recorder=engine.Recorder(every, _hc_sample),
-                snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()))
+def _setup(w: walker.Walker, spec: SteadySpec, orbit_lag: int, lean: bool = False, cycle_s: float = 1.0) -> dict:
+    """The steady-state rollout's own arguments: its steps, chunk, recorder and snapshot lags, and
+    ``tail``: the last steps, in whole chunks, in which the snapshots are kept (all of them unless
+    ``lean``: then the whole chunks holding :data:`TAIL_CYCLES` cycles of ``cycle_s`` (s) and the lag;
+    the steps before run a program without the snapshots' per-step selects)."""
+    _, total, every = _steps(spec, w.dt, lean)
+    chunk = engine.chunking(total, int(round(1.0 / w.dt)), every)[0]
+    tail = total
+    if lean:
+        need = int(math.ceil(TAIL_CYCLES * cycle_s / w.dt)) + orbit_lag + 1
+        tail = min(total, chunk * int(math.ceil(need / chunk)))
+    return dict(steps=total, chunk_steps=chunk, recorder=engine.Recorder(every, _hc_sample),
+                snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()), tail=tail)
+
+
+def nominal_cycle_s(cfgs: list[WalkerConfig]) -> float:
+    """The longest nominal gait cycle (2 pi / omega, s) among the configs."""
+    return max(2 * math.pi / c.cpg.omega_rad_s for c in cfgs)
+
+
+class SteadyPrograms:
+    """The steady-state rollout's programs (:func:`compile_ahead`): ``tail``, the program with the
+    snapshots, and ``bulk`` (None unless lean), the one without them that steps the walk before the
+    tail. A context manager that ends both programs' compile threads."""
+
+    def __init__(self, tail: engine.Programs, bulk: engine.Programs | None = None):
+        self.tail, self.bulk = tail, bulk
+
+    def close(self, wait: bool = True) -> None:
+        for pr in (self.bulk, self.tail):
+            if pr is not None:
+                pr.close(wait)
+
+    def __enter__(self) -> "SteadyPrograms":
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(wait=exc_type is None)
 
 
 def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0, unroll: int = 1,
-                  host_below: int = 0) -> engine.Programs:
-    """The steady-state rollout's program for :func:`start`'s ``batch``, lowered now (on this thread) and
-    compiling in a thread: pass it to :func:`run` as ``programs`` (a sweep lowers its own programs only
-    after this one, so that their tracing does not slow the steady states' start)."""
-    kw = _setup(w, spec, orbit_lag)
-    programs = engine.Programs(w, kw["chunk_steps"], kw["recorder"], kw["snapshot"], unroll)
-    engine.compile_ahead(programs, *batch, kw["snapshot"], host_below=host_below)
-    return programs
+                  host_below: int = 0, lean: bool = False, cycle_s: float = 1.0) -> SteadyPrograms:
+    """The steady-state rollout's programs for :func:`start`'s ``batch``, compiling in threads: pass
+    them to :func:`run` as ``programs``. The first program the rollout runs is lowered now, on this
+    thread (a sweep lowers its own programs only after it, so that their tracing does not slow the
+    steady states' start); a lean rollout's tail program is lowered on a background thread."""
+    kw = _setup(w, spec, orbit_lag, lean, cycle_s)
+    tail = engine.Programs(w, kw["chunk_steps"], kw["recorder"], kw["snapshot"], unroll)
+    bulk = None
+    if kw["tail"] < kw["steps"]:
+        bulk = engine.Programs(w, kw["chunk_steps"], kw["recorder"], (), unroll)
+        engine.compile_ahead(bulk, *batch, None, host_below=host_below)
+    engine.compile_ahead(tail, *batch, kw["snapshot"], host_below=host_below, background=bulk is not None)
+    return SteadyPrograms(tail, bulk)
+
+
+def _offset(progress, done0: int, total: int):
+    """A progress callback for a part of the steady-state rollout: its work counted after ``done0``
+    case-steps, out of ``total``."""
+    if progress is None:
+        return None
+    return lambda i: progress(dict(i, steps_done=done0 + i["steps_done"], steps_total=total))
 
 
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
         progress=None, host_below: int = 0, orbit_lag: int = 0, unroll: int = 1, batch=None,
-        programs: engine.Programs | None = None) -> Steady:
+        programs: SteadyPrograms | None = None, lean: bool = False) -> Steady:
     """Steady states of every (config, mode) pair, config-major, in one batched rollout
     (``host_below``, ``unroll``: see :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag``
     steps after the latest right heel contact. ``batch``: :func:`start`'s, if already computed;
-    ``programs``: :func:`compile_ahead`'s."""
+    ``programs``: :func:`compile_ahead`'s (made with the same ``lean``).
+
+    ``lean``: the same steady states, cheaper per step on an accelerator. The heel contacts are sampled
+    every :data:`LEAN_RECORD_S` instead of every 5 ms, and the walk runs in two parts: all but its
+    last chunks without the snapshots (their selects cost every step), then the tail with them. The
+    tail holds at least two strides and the lag, so each snapshot is the one the whole walk would keep;
+    if some walking case's stride is longer than that, the steady states are run again whole. (Of a
+    case that fell, which has no steady state, the snapshot is whatever state the tail began with.)"""
     dt = w.dt
     settle = _steps(spec, dt)[0]
     p, s = batch if batch is not None else start(w, cfgs, modes, spec)
-    kw = _setup(w, spec, orbit_lag)
-    res = engine.rollout(w, p, s, kw.pop("steps"), **kw, progress=progress, host_below=host_below, unroll=unroll,
-                         programs=programs)
-    rec = res.records
+    cycle = nominal_cycle_s(cfgs)
+    kw = _setup(w, spec, orbit_lag, lean, cycle)
+    total, tail = kw.pop("steps"), kw.pop("tail")
+    if programs is not None and (programs.bulk is not None) != (tail < total):
+        raise ValueError("steady.run: programs were made for another lean setting")
     n = int(np.shape(s.step)[0])
+    common = dict(chunk_steps=kw["chunk_steps"], recorder=kw["recorder"], host_below=host_below, unroll=unroll)
+    parts = []
+    s_tail = s
+    if tail < total:
+        parts.append(engine.rollout(w, p, s, total - tail, **common, progress=_offset(progress, 0, n * total),
+                                    programs=programs.bulk if programs is not None else None))
+        s_tail = parts[-1].state
+    parts.append(engine.rollout(w, p, s_tail, tail, **common, snapshot=kw["snapshot"],
+                                progress=_offset(progress, n * (total - tail), n * total),
+                                programs=programs.tail if programs is not None else None))
+    res = parts[-1]
+    rec = {k: np.concatenate([r.records[k] for r in parts if r.records is not None], axis=1) for k in res.records}
+    info = dict(res.info)
+    for k in ("compile_s", "run_s", "wall_s", "chunks", "steps_computed", "compile_work_s", "precompile_misses",
+              "transfer_s"):
+        info[k] = sum(r.info.get(k, 0) for r in parts)
+    info["tail_steps"] = tail
     strides = np.full((n, MAX_STRIDES), np.nan)
     cycle = np.full(n, np.nan)
     change = np.full(n, np.nan)
+    if np.any(np.diff(rec["n_hc"], axis=1) > 1):  # two heel contacts of the right foot in one record interval
+        raise RuntimeError(f"steady: heel contacts {kw['recorder'].every * dt:g} s apart; the record interval "
+                           "cannot tell them apart (run with engine.lean_steady = false)")
     for i in range(n):
         hc = analysis.event_steps(rec["n_hc"][i], rec["last_hc"][i])
         hc = hc[hc >= settle]  # heel contacts after the switch
         T = np.diff(hc) * dt
         strides[i, :min(T.size, MAX_STRIDES)] = T[:MAX_STRIDES]
         if T.size >= spec.strides:
-            tail = T[-spec.strides:]
-            cycle[i] = tail.mean()
-            change[i] = 100 * np.max(np.abs(np.diff(tail))) / tail.mean()
+            tail_T = T[-spec.strides:]
+            cycle[i] = tail_T.mean()
+            change[i] = 100 * np.max(np.abs(np.diff(tail_T))) / tail_T.mean()
     outcome = np.asarray(res.state.outcome)
     walking = outcome == Outcome.WALKING
     converged = walking & np.isfinite(change) & (change <= spec.tolerance_pct)
     snap, *orbit = res.snapshot
     orbit = tuple(orbit) if orbit_lag else (snap,) * 3
+    # Each reference is the latest of its lag: if the run ended between them, the last comes from the
+    # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
+    first_ref = np.min([np.asarray(o.step) for o in (snap, *orbit)], axis=0)
+    if tail < total and np.any(walking & (first_ref <= np.asarray(s_tail.step))):  # (a state after a step is later)
+        # Some walking case's snapshot was not taken in the tail (a stride longer than it), so it is not
+        # the whole walk's: the whole walk with the snapshots, as without lean. (A case that fell has no
+        # steady state either way: its cases are flagged baseline_ok = 0.)
+        whole = run(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, (p, s), None, lean=False)
+        whole.info["lean_fallback"] = 1
+        return whole
     hc_step = np.asarray(snap.last_hc)[:, 0]
     if np.any(walking & (np.asarray(snap.step) < settle)):
         raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "
                           "steady.after_switch_s")
-    # Each reference is the latest of its lag: if the run ended between them, the last comes from the
-    # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
-    if np.any(walking & (np.min([np.asarray(o.step) for o in orbit], axis=0) < settle)):
+    if np.any(walking & (first_ref < settle)):
         raise ConfigError(f"steady: no state {orbit_lag * dt:g} s after a right heel contact since the switch in "
                           "some case; lengthen steady.after_switch_s or shorten acceptance.after_contact_s")
     return Steady(state=snap, cycle_s=cycle, change_pct=change, strides_s=strides, converged=converged,
-                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=res.info["wall_s"], info=res.info,
+                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=info["wall_s"], info=info,
                   orbit_state=orbit, orbit_lag=int(orbit_lag))
 
 

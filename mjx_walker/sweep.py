@@ -116,6 +116,9 @@ class EngineSpec:
     precompile: bool = flag("compile every batch size the sweep's rollout can reach at the start, side by side "
                             "in threads and while the steady states run (on the sweep's first compile "
                             "the wait is the longest compile, not their sum)", default=True)
+    lean_steady: bool = flag("step the steady states' walk before its last few strides without the per-step "
+                             "snapshot selects, and sample its heel contacts every 0.1 s (the same steady "
+                             "states, fewer kernels a step)", default=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -446,12 +449,13 @@ def make_cases(sw: Sweep, st: steady_mod.Steady) -> Cases:
                  onset_steps=np.asarray(onsets), push_steps=np.asarray(pushes), horizon_steps=horizon)
 
 
-def _import_quietly(name: str) -> None:
-    """Import a module ahead of its use; a failure is left to that use to report."""
-    try:
-        importlib.import_module(name)
-    except Exception:  # noqa: BLE001 (the real import, later, raises it)
-        pass
+def _import_quietly(*names: str) -> None:
+    """Import modules ahead of their use, in order; a failure is left to that use to report."""
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 (the real import, later, raises it)
+            pass
 
 
 def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,
@@ -503,7 +507,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             if st is None:  # the steady states' program first: the rollout's are lowered while it runs
                 first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
                 steady_programs = stack.enter_context(steady_mod.compile_ahead(
-                    w, first, sw.spec.steady, orbit_lag_steps(sw), eng.unroll, eng.host_below))
+                    w, first, sw.spec.steady, orbit_lag_steps(sw), eng.unroll, eng.host_below, eng.lean_steady,
+                    steady_mod.nominal_cycle_s(sw.variants)))
             tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
                                  background=True)  # lowered beside the steady states, not before them
@@ -514,7 +519,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             bar = progress.Bar("steady", enabled=progress_bar)
             st = steady_mod.run(w, sw.variants, sw.spec.modes, sw.spec.steady, progress=bar,
                                 host_below=eng.host_below, orbit_lag=orbit_lag_steps(sw), unroll=eng.unroll,
-                                batch=first, programs=steady_programs)
+                                batch=first, programs=steady_programs, lean=eng.lean_steady)
             bar.close()
             results.save_steady(out / "steady.npz", st, sw, fp)
         bad = [(i, n) for i, n in enumerate(st.converged) if not n]
@@ -529,8 +534,9 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         log(f"cases: {cases.n_grid} pushed + {len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
         steps = int(cases.onset_steps.max()) + cases.horizon_steps
         if ds is None:
-            # The plotting module (matplotlib: about 0.6 s) is imported while the device steps the cases.
-            threading.Thread(target=_import_quietly, args=(f"{__package__}.plots",), daemon=True).start()
+            # What the results need (xarray: about 0.4 s; the plotting module, matplotlib: about 0.6 s) is
+            # imported while the device steps the cases.
+            threading.Thread(target=_import_quietly, args=("xarray", f"{__package__}.plots"), daemon=True).start()
             bar = progress.Bar("sweep", enabled=progress_bar)
             t_run = time.perf_counter()
             try:
