@@ -144,8 +144,19 @@ class SteadyPrograms:
     snapshots, and ``bulk`` (None unless lean), the one without them that steps the walk before the
     tail. A context manager that ends both programs' compile threads."""
 
-    def __init__(self, tail: engine.Programs, bulk: engine.Programs | None = None):
+    def __init__(self, tail: engine.Programs, bulk: engine.Programs | None = None, tail_args=None,
+                 host_below: int = 0):
         self.tail, self.bulk = tail, bulk
+        self._tail_args, self._host_below = tail_args, host_below
+
+    def lower_tail(self) -> None:
+        """Lean: start lowering the tail's program on a background thread, if not yet started. The
+        sweep calls this after it has queued its own programs' lowering, so that no tracing runs beside
+        its host work before the steady states (the tail is needed only after the bulk's walk)."""
+        if self._tail_args is not None:
+            p, s, snapshot = self._tail_args
+            self._tail_args = None
+            engine.compile_ahead(self.tail, p, s, snapshot, host_below=self._host_below, background=True)
 
     def close(self, wait: bool = True) -> None:
         for pr in (self.bulk, self.tail):
@@ -164,15 +175,16 @@ def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,
     """The steady-state rollout's programs for :func:`start`'s ``batch``, compiling in threads: pass
     them to :func:`run` as ``programs``. The first program the rollout runs is lowered now, on this
     thread (a sweep lowers its own programs only after it, so that their tracing does not slow the
-    steady states' start); a lean rollout's tail program is lowered on a background thread."""
+    steady states' start); a lean rollout's tail program is lowered on a background thread when
+    :meth:`SteadyPrograms.lower_tail` is called (by :func:`run` at the latest)."""
     kw = _setup(w, spec, orbit_lag, lean, cycle_s)
     tail = engine.Programs(w, kw["chunk_steps"], kw["recorder"], kw["snapshot"], unroll)
-    bulk = None
-    if kw["tail"] < kw["steps"]:
-        bulk = engine.Programs(w, kw["chunk_steps"], kw["recorder"], (), unroll)
-        engine.compile_ahead(bulk, *batch, None, host_below=host_below)
-    engine.compile_ahead(tail, *batch, kw["snapshot"], host_below=host_below, background=bulk is not None)
-    return SteadyPrograms(tail, bulk)
+    if kw["tail"] == kw["steps"]:
+        engine.compile_ahead(tail, *batch, kw["snapshot"], host_below=host_below)
+        return SteadyPrograms(tail)
+    bulk = engine.Programs(w, kw["chunk_steps"], kw["recorder"], (), unroll)
+    engine.compile_ahead(bulk, *batch, None, host_below=host_below)
+    return SteadyPrograms(tail, bulk, (*batch, kw["snapshot"]), host_below)
 
 
 def _offset(progress, done0: int, total: int):
@@ -209,6 +221,8 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     common = dict(chunk_steps=kw["chunk_steps"], recorder=kw["recorder"], host_below=host_below, unroll=unroll)
     parts = []
     s_tail = s
+    if programs is not None:
+        programs.lower_tail()  # (if the caller has not yet)
     if tail < total:
         parts.append(engine.rollout(w, p, s, total - tail, **common, progress=_offset(progress, 0, n * total),
                                     programs=programs.bulk if programs is not None else None))

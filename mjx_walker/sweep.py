@@ -512,6 +512,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
                                  background=True)  # lowered beside the steady states, not before them
+            if steady_programs is not None:
+                steady_programs.lower_tail()  # (lean) after the rollout's: it is needed after them
         t_steady = time.perf_counter()
         if st is None:
             log(f"steady states: {len(sw.variants)} variant(s) x {len(sw.spec.modes)} mode(s), "

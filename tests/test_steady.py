@@ -72,3 +72,21 @@ def test_lean_steady_states_fall_back_to_the_whole_walk(smoke_sw, whole, monkeyp
     lean = _run(smoke_sw, lean=True)
     assert lean.info.get("lean_fallback") == 1
     _same(lean, whole)
+
+
+def test_lean_programs_compiled_ahead_are_the_ones_used(smoke_sw, whole):
+    """The sweep's path: the bulk's program lowered ahead, the tail's lowered later (``lower_tail``);
+    the steady states compile nothing on demand and are the whole walk's."""
+    w = walker.make_walker(smoke_sw.variants[0])
+    spec, lag = smoke_sw.spec.steady, sweep.orbit_lag_steps(smoke_sw)
+    batch = steady.start(w, smoke_sw.variants, smoke_sw.spec.modes, spec)
+    with steady.compile_ahead(w, batch, spec, lag, lean=True, cycle_s=steady.nominal_cycle_s(smoke_sw.variants)) as progs:
+        assert progs.bulk is not None and progs._tail_args is not None  # the tail waits for lower_tail
+        progs.lower_tail()
+        st = steady.run(w, smoke_sw.variants, smoke_sw.spec.modes, spec, orbit_lag=lag, batch=batch,
+                        programs=progs, lean=True)
+    assert st.info["precompile_misses"] == 0 and progs.tail.misses == 0 and progs.bulk.misses == 0
+    _same(st, whole)
+    with pytest.raises(ValueError, match="lean"):  # programs made for the other setting
+        steady.run(w, smoke_sw.variants, smoke_sw.spec.modes, spec, orbit_lag=lag, batch=batch,
+                   programs=steady.compile_ahead(w, batch, spec, lag), lean=True)
