@@ -195,6 +195,13 @@ def _offset(progress, done0: int, total: int):
     return lambda i: progress(dict(i, steps_done=done0 + i["steps_done"], steps_total=total))
 
 
+def _whole(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, batch) -> Steady:
+    """A lean run's fallback: the steady states of the whole walk with the snapshots and 5 ms samples."""
+    whole = run(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, batch, None, lean=False)
+    whole.info["lean_fallback"] = 1
+    return whole
+
+
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
         progress=None, host_below: int = 0, orbit_lag: int = 0, unroll: int = 1, batch=None,
         programs: SteadyPrograms | None = None, lean: bool = False) -> Steady:
@@ -207,7 +214,8 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     every :data:`LEAN_RECORD_S` instead of every 5 ms, and the walk runs in two parts: all but its
     last chunks without the snapshots (their selects cost every step), then the tail with them. The
     tail holds at least two strides and the lag, so each snapshot is the one the whole walk would keep;
-    if some walking case's stride is longer than that, the steady states are run again whole. (Of a
+    if some walking case's stride is longer than that, or two of its right heel contacts fall in one
+    0.1 s sample, the steady states are run again whole. (Of a
     case that fell, which has no steady state, the snapshot is whatever state the tail began with.)"""
     dt = w.dt
     settle = _steps(spec, dt)[0]
@@ -240,9 +248,10 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     strides = np.full((n, MAX_STRIDES), np.nan)
     cycle = np.full(n, np.nan)
     change = np.full(n, np.nan)
-    if np.any(np.diff(rec["n_hc"], axis=1) > 1):  # two heel contacts of the right foot in one record interval
-        raise RuntimeError(f"steady: heel contacts {kw['recorder'].every * dt:g} s apart; the record interval "
-                           "cannot tell them apart (run with engine.lean_steady = false)")
+    if tail < total and np.any(np.diff(rec["n_hc"], axis=1) > 1):
+        # Two right heel contacts within one 0.1 s record interval: the samples lose one, so the strides
+        # need the whole walk's 5 ms samples.
+        return _whole(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, (p, s))
     for i in range(n):
         hc = analysis.event_steps(rec["n_hc"][i], rec["last_hc"][i])
         hc = hc[hc >= settle]  # heel contacts after the switch
@@ -264,9 +273,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
         # Some walking case's snapshot was not taken in the tail (a stride longer than it), so it is not
         # the whole walk's: the whole walk with the snapshots, as without lean. (A case that fell has no
         # steady state either way: its cases are flagged baseline_ok = 0.)
-        whole = run(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, (p, s), None, lean=False)
-        whole.info["lean_fallback"] = 1
-        return whole
+        return _whole(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, (p, s))
     hc_step = np.asarray(snap.last_hc)[:, 0]
     if np.any(walking & (np.asarray(snap.step) < settle)):
         raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "
