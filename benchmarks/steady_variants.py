@@ -16,7 +16,7 @@ import time
 import jax
 import numpy as np
 
-from mjx_walker import engine, steady, sweep
+from mjx_walker import engine, steady, sweep, walker
 
 
 def main(argv=None) -> int:
@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     sw = sweep.load(sweep.resolve_sweep(a.sweep), overrides=a.set)
-    w = engine.walker.make_walker(sw.variants[0])
+    w = walker.make_walker(sw.variants[0])
     spec = sw.spec.steady
     p, s = steady.start(w, sw.variants, sw.spec.modes, spec)
     kw = steady._setup(w, spec, sweep.orbit_lag_steps(sw))

@@ -170,14 +170,14 @@ class SteadyPrograms:
         self.close(wait=exc_type is None)
 
 
-def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0, unroll: int = 1,
-                  host_below: int = 0, lean: bool = False, cycle_s: float = 1.0) -> SteadyPrograms:
-    """The steady-state rollout's programs for :func:`start`'s ``batch``, compiling in threads: pass
+def compile_ahead(w: walker.Walker, cfgs: list[WalkerConfig], batch, spec: SteadySpec, orbit_lag: int = 0,
+                  unroll: int = 1, host_below: int = 0, lean: bool = False) -> SteadyPrograms:
+    """The steady-state rollout's programs for :func:`start`'s ``batch`` of ``cfgs``, compiling in threads: pass
     them to :func:`run` as ``programs``. The first program the rollout runs is lowered now, on this
     thread (a sweep lowers its own programs only after it, so that their tracing does not slow the
     steady states' start); a lean rollout's tail program is lowered on a background thread when
     :meth:`SteadyPrograms.lower_tail` is called (by :func:`run` at the latest)."""
-    kw = _setup(w, spec, orbit_lag, lean, cycle_s)
+    kw = _setup(w, spec, orbit_lag, lean, nominal_cycle_s(cfgs))
     tail = engine.Programs(w, kw["chunk_steps"], kw["recorder"], kw["snapshot"], unroll)
     if kw["tail"] == kw["steps"]:
         engine.compile_ahead(tail, *batch, kw["snapshot"], host_below=host_below)
@@ -220,8 +220,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     dt = w.dt
     settle = _steps(spec, dt)[0]
     p, s = batch if batch is not None else start(w, cfgs, modes, spec)
-    cycle = nominal_cycle_s(cfgs)
-    kw = _setup(w, spec, orbit_lag, lean, cycle)
+    kw = _setup(w, spec, orbit_lag, lean, nominal_cycle_s(cfgs))
     total, tail = kw.pop("steps"), kw.pop("tail")
     if programs is not None and (programs.bulk is not None) != (tail < total):
         raise ValueError("steady.run: programs were made for another lean setting")
@@ -245,13 +244,23 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
               "transfer_s"):
         info[k] = sum(r.info.get(k, 0) for r in parts)
     info["tail_steps"] = tail
+    outcome = np.asarray(res.state.outcome)
+    walking = outcome == Outcome.WALKING
+    snap, *orbit = res.snapshot
+    orbit = tuple(orbit) if orbit_lag else (snap,) * 3
+    # Each reference is the latest of its lag: if the run ended between them, the last comes from the
+    # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
+    first_ref = np.min([np.asarray(o.step) for o in (snap, *orbit)], axis=0)
+    if tail < total and (np.any(np.diff(rec["n_hc"], axis=1) > 1)
+                         or np.any(walking & (first_ref <= np.asarray(s_tail.step)))):
+        # Lean, but two right heel contacts fell in one 0.1 s sample (one is lost: the strides need the
+        # 5 ms samples), or some walking case's snapshot was not taken in the tail (a stride longer than
+        # it; a state after a step is later than the tail's start): the whole walk, as without lean. (A
+        # case that fell has no steady state either way: its cases are flagged baseline_ok = 0.)
+        return _whole(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, (p, s))
     strides = np.full((n, MAX_STRIDES), np.nan)
     cycle = np.full(n, np.nan)
     change = np.full(n, np.nan)
-    if tail < total and np.any(np.diff(rec["n_hc"], axis=1) > 1):
-        # Two right heel contacts within one 0.1 s record interval: the samples lose one, so the strides
-        # need the whole walk's 5 ms samples.
-        return _whole(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, (p, s))
     for i in range(n):
         hc = analysis.event_steps(rec["n_hc"][i], rec["last_hc"][i])
         hc = hc[hc >= settle]  # heel contacts after the switch
@@ -261,19 +270,7 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
             tail_T = T[-spec.strides:]
             cycle[i] = tail_T.mean()
             change[i] = 100 * np.max(np.abs(np.diff(tail_T))) / tail_T.mean()
-    outcome = np.asarray(res.state.outcome)
-    walking = outcome == Outcome.WALKING
     converged = walking & np.isfinite(change) & (change <= spec.tolerance_pct)
-    snap, *orbit = res.snapshot
-    orbit = tuple(orbit) if orbit_lag else (snap,) * 3
-    # Each reference is the latest of its lag: if the run ended between them, the last comes from the
-    # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
-    first_ref = np.min([np.asarray(o.step) for o in (snap, *orbit)], axis=0)
-    if tail < total and np.any(walking & (first_ref <= np.asarray(s_tail.step))):  # (a state after a step is later)
-        # Some walking case's snapshot was not taken in the tail (a stride longer than it), so it is not
-        # the whole walk's: the whole walk with the snapshots, as without lean. (A case that fell has no
-        # steady state either way: its cases are flagged baseline_ok = 0.)
-        return _whole(w, cfgs, modes, spec, progress, host_below, orbit_lag, unroll, (p, s))
     hc_step = np.asarray(snap.last_hc)[:, 0]
     if np.any(walking & (np.asarray(snap.step) < settle)):
         raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "

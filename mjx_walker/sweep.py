@@ -507,8 +507,8 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             if st is None:  # the steady states' program first: the rollout's are lowered while it runs
                 first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
                 steady_programs = stack.enter_context(steady_mod.compile_ahead(
-                    w, first, sw.spec.steady, orbit_lag_steps(sw), eng.unroll, eng.host_below, eng.lean_steady,
-                    steady_mod.nominal_cycle_s(sw.variants)))
+                    w, sw.variants, first, sw.spec.steady, orbit_lag_steps(sw), eng.unroll, eng.host_below,
+                    eng.lean_steady))
             tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
                                  background=True)  # lowered beside the steady states, not before them

@@ -80,7 +80,7 @@ def test_lean_programs_compiled_ahead_are_the_ones_used(smoke_sw, whole):
     w = walker.make_walker(smoke_sw.variants[0])
     spec, lag = smoke_sw.spec.steady, sweep.orbit_lag_steps(smoke_sw)
     batch = steady.start(w, smoke_sw.variants, smoke_sw.spec.modes, spec)
-    with steady.compile_ahead(w, batch, spec, lag, lean=True, cycle_s=steady.nominal_cycle_s(smoke_sw.variants)) as progs:
+    with steady.compile_ahead(w, smoke_sw.variants, batch, spec, lag, lean=True) as progs:
         assert progs.bulk is not None and progs._tail_args is not None  # the tail waits for lower_tail
         progs.lower_tail()
         st = steady.run(w, smoke_sw.variants, smoke_sw.spec.modes, spec, orbit_lag=lag, batch=batch,
@@ -89,4 +89,4 @@ def test_lean_programs_compiled_ahead_are_the_ones_used(smoke_sw, whole):
     _same(st, whole)
     with pytest.raises(ValueError, match="lean"):  # programs made for the other setting
         steady.run(w, smoke_sw.variants, smoke_sw.spec.modes, spec, orbit_lag=lag, batch=batch,
-                   programs=steady.compile_ahead(w, batch, spec, lag), lean=True)
+                   programs=steady.compile_ahead(w, smoke_sw.variants, batch, spec, lag), lean=True)
