@@ -35,8 +35,11 @@ def main(argv=None) -> int:
     for damping in args.damping:
         for dt_ms in args.dt:
             t0 = time.perf_counter()
-            r = check_modes([path], args.seconds, args.settle,  # the `modes` command at this dt
-                            overrides={"sim.dt_s": dt_ms / 1000.0, "sim.contact_damping": damping})[0]
+            overrides = {"sim.dt_s": dt_ms / 1000.0, "sim.contact_damping": damping}
+            rec_steps = round(0.005 / (dt_ms / 1000.0))  # records every ~5 ms, a whole number of steps
+            if abs(rec_steps * dt_ms / 1000.0 - 0.005) > 1e-12:
+                overrides["sim.record_interval_s"] = max(rec_steps, 1) * dt_ms / 1000.0
+            r = check_modes([path], args.seconds, args.settle, overrides=overrides)[0]  # the `modes` command
             for m in RESET_MODES:
                 met = r["metrics_by_mode"][m] or {}
                 row = {"dt_ms": dt_ms, "contact_damping": damping, "mode": m, "outcome": r["outcome"][m],

@@ -89,6 +89,14 @@ for stage in "$@"; do
                 ffhost*) extra="--sweep-set engine.lean_steady=true --sweep-set engine.host_below=${HOST_BELOW:-16}" ;; esac
               mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --set sim.dt_s=0.001 \
                 --set sim.contact_damping=implicit --sweep fig5_fast $extra --sweep-out $W/fig5_$stage --out $W/bench_$stage.json --quiet ;;
+    ff:*) # ff:NAME[:KEY=VALUE,...]: sweeps/fig5_fast.toml with these --sweep-set, then its timeline
+              IFS=: read -r _ name sets <<< "$stage"; extra=""
+              for kv in ${sets//,/ }; do extra="$extra --sweep-set $kv"; done
+              mj bench --batches 1 --seconds 1 --mujoco-c 0 --set sim.dynamics=planar --set sim.dt_s=0.001 \
+                --set sim.contact_damping=implicit --sweep fig5_fast $extra --sweep-out $W/fig5_$name --out $W/bench_$name.json --quiet
+              run python3 benchmarks/sweep_timeline.py $W/fig5_$name --out $W/timeline_$name.json ;;
+    cmp:*) IFS=: read -r _ a b <<< "$stage"; mj compare $W/fig5_$a $W/fig5_$b --out $W/compare_${a}_vs_$b.json
+           mj findings $W/fig5_$b ;;
     svar) run python3 benchmarks/steady_variants.py --sweep fig5_fast --every 5 100 1000 --out $W/steady_variants.json ;;
     mpre) mj bench --batches 1 --seconds 1 --mujoco-c 0 --sweep fig5 --sweep-set engine.accept_on_orbit=true \
               --sweep-set engine.precompile=true --sweep-out $W/fig5_mpre --out $W/bench_mpre.json --quiet ;;

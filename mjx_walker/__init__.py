@@ -9,7 +9,7 @@ Python API (the CLI is a thin layer over it)::
     rows = boundaries(ds)                     # the Fig. 5 limits
 """
 
-__version__ = "0.4.3"
+__version__ = "0.4.4"
 
 from .config import ConfigError, load_config  # noqa: E402
 

@@ -74,13 +74,16 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
     a = ds.attrs
     compile_s = float(a["compile_s"])
     steady_compile_s = float(a.get("steady_compile_s", float("nan")))  # NaN: steady states resumed from a file
+    prepare_compile_s = float(a.get("prepare_compile_s", 0.0))  # the steady states' first program lowered
     row = {"engine": "mjx-sweep", "device": _device_name(), "dtype": a["dtype"], "sweep": name,
            "batch": int(a["cases"]) + int(a["controls"]), "cases": int(a["cases"]),
            "steps_per_s": float(a["steps_per_s"]), "fig5_wall_s": wall - compile_s, "wall_s": wall,
            "compile_s": compile_s, "run_s": float(a["run_s"]), "steady_wall_s": float(a["steady_wall_s"]),
            "steady_compile_s": steady_compile_s,
-           # the wall less every compile it measured (rollout and steady states; fig5_wall_s: the rollout's only)
-           "wall_less_all_compile_s": wall - compile_s - steady_compile_s,
+           # the wall less every compile it measured (the rollout's and the steady states' waits, and the
+           # steady states' first program lowered before them, since version 0.4.4; fig5_wall_s: the rollout's only)
+           "wall_less_all_compile_s": wall - compile_s - steady_compile_s - prepare_compile_s,
+           "prepare_compile_s": prepare_compile_s,
            "case_s_decided_per_wall_s": float(a["case_s_decided_per_wall_s"]), "steps_computed": int(a["steps_computed"]),
            "batch_sizes": json.loads(a["batch_sizes"]), "peak_bytes": _peak_bytes(),
            "peak_device_bytes": a.get("peak_device_bytes"), "sweep_set": list(overrides),

@@ -224,6 +224,11 @@ def _signature(args) -> tuple:
                         place(getattr(x, "sharding", None))) for x in leaves)
 
 
+def _cases(args) -> int:
+    """The batch size of a chunk program's arguments ``(p, s, snapshot)`` (s.step is (cases,))."""
+    return int(np.shape(args[1].step)[0])
+
+
 _LOWERING = threading.Lock()
 """Held while a program is lowered (traced to its module). Lowerings that run at once in several threads
 can number a program's private functions differently from run to run, and so miss the persistent
@@ -242,8 +247,11 @@ class Programs:
     Python, the steady states' host loop mostly waits on the device).
 
     ``compile_s``: the sum of every program's own compile latency (programs compiled side by side each
-    count their own wall time, so this is more than the CPU time when they contend); ``misses``:
-    programs compiled on demand although programs were compiled ahead (a signature not foreseen).
+    count their own wall time, so this is more than the CPU time when they contend); ``caller_s``: the
+    time :meth:`ahead` kept its caller lowering (not in the background); ``misses``: programs compiled
+    on demand although programs were compiled ahead (a signature not foreseen); ``events``: one
+    ``(what, cases, start, end, thread)`` per lowering and compile (``time.perf_counter`` seconds), for
+    a sweep's timeline.
     """
 
     def __init__(self, w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
@@ -256,22 +264,28 @@ class Programs:
         self._lowerer = None  # the one thread that lowers programs compiled ahead in the background
         self._lock = threading.Lock()
         self.compile_s = 0.0
+        self.caller_s = 0.0
+        self.events: list[tuple] = []
         self._ahead = False  # some program was compiled ahead (from then on, one compiled on demand is a miss)
         self.misses = 0
+
+    def _note(self, what: str, n: int, t0: float) -> None:
+        t1 = time.perf_counter()
+        with self._lock:
+            self.compile_s += t1 - t0
+            self.events.append((what, n, t0, t1, threading.current_thread().name))
 
     def _lower(self, args):
         t0 = time.perf_counter()
         with _LOWERING:  # one lowering at a time in the process, whichever thread asks
             lowered = self.jitted.lower(*args)
-        with self._lock:
-            self.compile_s += time.perf_counter() - t0
+        self._note("lower", _cases(args), t0)
         return lowered
 
-    def _compile(self, lowered):
+    def _compile(self, lowered, n: int = -1):
         t0 = time.perf_counter()
         fn = lowered.compile()
-        with self._lock:
-            self.compile_s += time.perf_counter() - t0
+        self._note("compile", n, t0)
         return fn, lowered
 
     def ahead(self, args_list, background: bool = False) -> None:
@@ -289,9 +303,12 @@ class Programs:
         for k, a in todo:
             if background:  # one lowering thread keeps the order; each compile waits for its own lowering
                 lowering = self._lowerer.submit(self._lower, a)
-                self._futures[k] = self._pool.submit(lambda lo=lowering: self._compile(lo.result()))
+                self._futures[k] = self._pool.submit(lambda lo=lowering, n=_cases(a): self._compile(lo.result(), n))
             else:
-                self._futures[k] = self._pool.submit(self._compile, self._lower(a))
+                t0 = time.perf_counter()
+                lowered = self._lower(a)
+                self.caller_s += time.perf_counter() - t0
+                self._futures[k] = self._pool.submit(self._compile, lowered, _cases(a))
         self._ahead = True
 
     def get(self, args, foreseen: bool = True):
@@ -305,7 +322,7 @@ class Programs:
         if fut is None:
             self.misses += self._ahead and foreseen
             fut = concurrent.futures.Future()
-            fut.set_result(self._compile(self._lower(args)))
+            fut.set_result(self._compile(self._lower(args), _cases(args)))
             self._futures[k] = fut
         return fut.result()
 
@@ -486,7 +503,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     info = {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
             "devices": [str(d) for d in main.devices], "blocks": 1, "resumed_at_chunk": k0,
             "transfer_s": 0.0, "host_devices": [str(d) for d in host.devices] if host is not None else [],
-            "host_chunks": 0, "chunk_run_s": [], "active_per_chunk": []}
+            "host_chunks": 0, "chunk_run_s": [], "active_per_chunk": [], "start_t": t_wall, "chunk_end_t": []}
     dev = devices_for(len(cur_idx))
 
     def get_fn(pb, sb, snb, foreseen=True):
@@ -564,6 +581,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             dt_chunk = time.perf_counter() - t0 - (info["compile_s"] - c0)  # compile is timed apart
             info["run_s"] += dt_chunk
             info["chunk_run_s"].append(round(dt_chunk, 4))
+            info["chunk_end_t"].append(time.perf_counter())  # (perf_counter s: a sweep's timeline)
             k += 1
             info["chunks"] += 1
             info["steps_computed"] += int(np.shape(bs.step)[0]) * chunk_steps

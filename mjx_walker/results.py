@@ -149,6 +149,10 @@ def build(sw, st, cases, final, info: dict, fp: str):
         "batch_sizes": json.dumps(sorted(set(info.get("batch_sizes", [])), reverse=True)),
         "batch_per_chunk": json.dumps(info.get("batch_sizes", [])), "chunk_run_s": json.dumps(info.get("chunk_run_s", [])),
         "active_per_chunk": json.dumps(info.get("active_per_chunk", [])),
+        "timeline": json.dumps(info.get("timeline", {})),
+        # the time the calling thread spent lowering programs compiled ahead (compile work on the
+        # critical path that no wait counts: with engine.precompile, the steady states' first program)
+        "prepare_compile_s": float(info.get("prepare_compile_s", 0.0)),
         "host_below": int(spec.engine.host_below), "host_chunks": int(info.get("host_chunks", 0)),
         "resumed_at_chunk": int(info.get("resumed_at_chunk", 0)), "transfer_s": float(info.get("transfer_s", 0.0)),
         "accept_on_orbit": int(spec.engine.accept_on_orbit), "steps_decided": int(info.get("steps_decided", 0)),

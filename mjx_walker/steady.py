@@ -158,6 +158,16 @@ class SteadyPrograms:
             self._tail_args = None
             engine.compile_ahead(self.tail, p, s, snapshot, host_below=self._host_below, background=True)
 
+    @property
+    def caller_s(self) -> float:
+        """Time :func:`compile_ahead` kept its caller lowering the first program (s)."""
+        return sum(pr.caller_s for pr in (self.bulk, self.tail) if pr is not None)
+
+    @property
+    def events(self) -> list[tuple]:
+        """Both programs' lowerings and compiles (:attr:`mjx_walker.engine.Programs.events`)."""
+        return [e for pr in (self.bulk, self.tail) if pr is not None for e in pr.events]
+
     def close(self, wait: bool = True) -> None:
         for pr in (self.bulk, self.tail):
             if pr is not None:
@@ -243,6 +253,10 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     for k in ("compile_s", "run_s", "wall_s", "chunks", "steps_computed", "compile_work_s", "precompile_misses",
               "transfer_s"):
         info[k] = sum(r.info.get(k, 0) for r in parts)
+    for k in ("chunk_end_t", "chunk_run_s", "batch_sizes", "active_per_chunk"):
+        info[k] = [x for r in parts for x in r.info.get(k, [])]
+    info["host_chunks"] = sum(r.info.get("host_chunks", 0) for r in parts)
+    info["start_t"] = parts[0].info.get("start_t")
     info["tail_steps"] = tail
     outcome = np.asarray(res.state.outcome)
     walking = outcome == Outcome.WALKING

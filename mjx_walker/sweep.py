@@ -27,6 +27,7 @@ import hashlib
 import importlib
 import itertools
 import json
+import sys
 import threading
 import time
 from pathlib import Path
@@ -119,6 +120,25 @@ class EngineSpec:
     lean_steady: bool = flag("step the steady states' walk before its last few strides without the per-step "
                              "snapshot selects, and sample its heel contacts every 0.1 s (the same steady "
                              "states, fewer kernels a step)", default=False)
+    switch_interval_ms: float = number(0, 100, "ms", "Python's thread switch interval while the sweep runs (0: "
+                                       "leave it; Python's default is 5 ms). The lowering and import threads "
+                                       "beside the device's work hold the GIL that long at a time, and each "
+                                       "chunk's bookkeeping waits for it several times", default=0.2)
+    min_bucket: int = integer(0, 1_000_000, "cases", "compaction never shrinks the batch below this (0: the "
+                              "engine's default, 1,024 cases on an accelerator, 64 on a CPU); each smaller "
+                              "bucket is one more program to compile", default=0)
+
+
+@contextlib.contextmanager
+def _switch_interval(ms: float):
+    """Python's thread switch interval set to ``ms`` (0: unchanged) for the block, then restored."""
+    old = sys.getswitchinterval()
+    if ms > 0:
+        sys.setswitchinterval(ms / 1000.0)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -458,6 +478,23 @@ def _import_quietly(*names: str) -> None:
             pass
 
 
+def _timeline(t0: float, steady_info: dict, rollout_info: dict, programs, steady_programs) -> dict:
+    """When each part of a sweep ran, in s after the sweep's start: the steady states' and the rollout's
+    start and chunk ends, and every program lowering and compile finished by the rollout's end (what,
+    cases, start, end, thread, whose; a bucket compaction never reached may still be compiling). For
+    finding what runs beside what (``benchmarks/sweep_timeline.py`` prints it)."""
+    rel = lambda t: round(float(t) - t0, 4)
+    ev = [(what, n, rel(a), rel(b), th, whose) for whose, pr in (("steady", steady_programs), ("rollout", programs))
+          if pr is not None for what, n, a, b, th in pr.events]
+    out = {"programs": sorted(ev, key=lambda e: e[2])}
+    for name, inf in (("steady", steady_info), ("rollout", rollout_info)):
+        if inf.get("start_t") is not None:  # (steady states resumed from a file: none)
+            out[f"{name}_start_s"] = rel(inf["start_t"])
+            out[f"{name}_chunk_end_s"] = [rel(t) for t in inf.get("chunk_end_t", [])]
+            out[f"{name}_batch"] = list(inf.get("batch_sizes", []))
+    return out
+
+
 def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,
         interrupt_after_chunks: int | None = None):
     """Run (or resume) a sweep into ``out_dir``; returns the results as an ``xarray.Dataset``.
@@ -495,6 +532,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     eng = sw.spec.engine
     chunk = max(1, steps_of("engine.chunk_s", eng.chunk_s, sw.dt))
     with contextlib.ExitStack() as stack:  # the programs' compile threads end with the run
+        stack.enter_context(_switch_interval(eng.switch_interval_ms))
         programs = stack.enter_context(engine.Programs(w, chunk, unroll=eng.unroll))
         grid_file = out / "grid.nc"  # bisect: the grid's results, kept while the rounds run
         ds = None
@@ -511,6 +549,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
                     eng.lean_steady))
             tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
+                                 min_bucket=eng.min_bucket or None,
                                  background=True)  # lowered beside the steady states, not before them
             if steady_programs is not None:
                 steady_programs.lower_tail()  # (lean) after the rollout's: it is needed after them
@@ -543,6 +582,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             t_run = time.perf_counter()
             try:
                 res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=eng.compact,
+                                     min_bucket=eng.min_bucket or None,
                                      progress=bar, checkpoint=out / "checkpoint.npz",
                                      checkpoint_s=eng.checkpoint_s, resume=resume, fingerprint=fp,
                                      interrupt_after_chunks=interrupt_after_chunks, unroll=eng.unroll,
@@ -550,6 +590,9 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             finally:
                 bar.close()
             info = dict(res.info, **phases, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
+                        prepare_compile_s=(steady_programs.caller_s if steady_programs is not None else 0.0)
+                        + programs.caller_s,
+                        timeline=_timeline(t0, st.info, res.info, programs, steady_programs),
                         steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
                         steady_precompile_misses=st.info.get("precompile_misses", 0),
                         peak_bytes=engine.peak_device_bytes())

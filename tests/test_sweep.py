@@ -6,6 +6,9 @@ and reused; a second, multi-walker sweep checks parameter axes and configs insid
 
 from __future__ import annotations
 
+import json
+import sys
+import threading
 from pathlib import Path
 
 import jax
@@ -83,6 +86,8 @@ def _mutated(tmp_path, edit, name="s.toml"):
     (lambda t: t.replace("settle_s = 2.0", "settle_s = nan"), "must be a finite number"),
     (lambda t: t.replace("strides = 2", "strides = 2.5"), "steady.strides = 2.5: must be an integer in [2, 100]"),
     (lambda t: t + "\n[[variant]]\nname = \"a\"\n[[variant]]\nname = \"a\"\n", "'a' is given twice"),
+    (lambda t: t + "\n[engine]\nswitch_interval_ms = -1\n", "engine.switch_interval_ms = -1: allowed range is [0, 100] ms"),
+    (lambda t: t + "\n[engine]\nmin_bucket = 2.5\n", "engine.min_bucket = 2.5: must be an integer"),
 ])
 def test_bad_sweep_files_are_rejected_naming_the_field(tmp_path, edit, fragment):
     with pytest.raises(ConfigError) as exc:
@@ -290,7 +295,7 @@ def test_restart_on_host_arrays_equals_the_device_restart(smoke):
         np.testing.assert_array_equal(a, b)
 
 
-def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path):
+def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path, monkeypatch):
     """``engine.precompile`` (the default): the steady states' program is compiled ahead, then the
     rollout's from a template batch while the steady states run. The template has the real batch's
     shapes (nothing compiled on demand, in either rollout) and the results are the arrays of a run that
@@ -299,11 +304,41 @@ def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path):
     assert sw.spec.engine.precompile and dm.attrs["precompile"] == 1 and dm.attrs["precompile_misses"] == 0
     assert dm.attrs["steady_precompile_misses"] == 0
     assert dm.attrs["compile_work_s"] > 0
+    # the timeline: the steady states' program lowered on the calling thread before they start (that
+    # time is prepare_compile_s), the rollout's on the lowering thread; chunks in order, each part's after its start
+    tl = json.loads(dm.attrs["timeline"])
+    lowers = [e for e in tl["programs"] if e[0] == "lower"]
+    assert lowers[0][5] == "steady" and lowers[0][4] == threading.main_thread().name
+    assert lowers[0][3] <= tl["steady_start_s"]
+    assert dm.attrs["prepare_compile_s"] == pytest.approx(lowers[0][3] - lowers[0][2], abs=2e-3)
+    assert {e[4] for e in lowers if e[5] == "rollout"} == {"mjx-walker-lower_0"}
+    assert 1 <= sum(e[0] == "compile" for e in tl["programs"]) <= len(lowers)
+    for part in ("steady", "rollout"):
+        ends = tl[f"{part}_chunk_end_s"]
+        assert len(ends) == len(tl[f"{part}_batch"]) > 0 and ends[0] > tl[f"{part}_start_s"]
+        assert np.all(np.diff(ends) > 0)
+    assert tl["steady_chunk_end_s"][-1] <= tl["rollout_start_s"]
     serial = sweep.load(text_=sw.source, overrides=["engine.precompile=false"])
+    before, calls = sys.getswitchinterval(), []  # the run sets engine.switch_interval_ms, then restores it
+    monkeypatch.setattr(sweep.sys, "setswitchinterval", calls.append)
     ds = sweep.run(serial, tmp_path / "serial", progress_bar=False)
+    assert calls == [serial.spec.engine.switch_interval_ms / 1000.0, before]
+    monkeypatch.undo()
     assert ds.attrs["precompile"] == 0 and ds.attrs["compile_s"] > 0
     for v in dm.data_vars:
         np.testing.assert_array_equal(ds[v].values, dm[v].values, err_msg=v)
+
+
+def test_the_switch_interval_is_set_for_the_sweep_and_restored():
+    before = sys.getswitchinterval()
+    with sweep._switch_interval(0.2):
+        assert sys.getswitchinterval() == pytest.approx(0.0002)
+    assert sys.getswitchinterval() == before
+    with sweep._switch_interval(0.0):  # 0: left as it is
+        assert sys.getswitchinterval() == before
+    with pytest.raises(RuntimeError), sweep._switch_interval(1.0):
+        raise RuntimeError
+    assert sys.getswitchinterval() == before
 
 
 def test_a_parameter_axis_changes_outcomes_per_case_in_one_batch(multi):
