@@ -297,6 +297,23 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
                   orbit_state=orbit, orbit_lag=int(orbit_lag))
 
 
+def why_not_converged(steady: Steady, spec: SteadySpec) -> list:
+    """Per case, why its steady state did not converge (None where it did): it fell or went unstable,
+    its walk after the switch held fewer than ``spec.strides`` strides (the walk is too short for its
+    cycle), or its last strides still differ by more than ``spec.tolerance_pct``."""
+    out = []
+    for conv, walking, change in zip(steady.converged, steady.walking, steady.change_pct):
+        if conv:
+            out.append(None)
+        elif not walking:
+            out.append("it did not keep walking")
+        elif not np.isfinite(change):
+            out.append(f"fewer than {spec.strides} strides after the switch: lengthen steady.after_switch_s")
+        else:
+            out.append(f"its last {spec.strides} strides differ by {change:.2f} % > {spec.tolerance_pct:g} %")
+    return out
+
+
 def take(steady: Steady, idx) -> object:
     """The steady states of cases ``idx`` (host arrays), tallies started afresh."""
     s = jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], steady.state)

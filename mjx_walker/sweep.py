@@ -563,10 +563,11 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
                                 batch=first, programs=steady_programs, lean=eng.lean_steady)
             bar.close()
             results.save_steady(out / "steady.npz", st, sw, fp)
-        bad = [(i, n) for i, n in enumerate(st.converged) if not n]
-        if bad:
+        why = steady_mod.why_not_converged(st, sw.spec.steady)
+        if any(why):
             n_modes = len(sw.spec.modes)
-            names_ = [f"{sw.config_names()[sw.variant_index[i // n_modes][0]]}/{sw.spec.modes[i % n_modes]}" for i, _ in bad]
+            names_ = [f"{sw.config_names()[sw.variant_index[i // n_modes][0]]}/{sw.spec.modes[i % n_modes]} ({w_})"
+                      for i, w_ in enumerate(why) if w_]
             log(f"WARNING: steady state not converged for {', '.join(names_)} (see steady.npz: walking, change_pct); "
                 "their cases are marked baseline_ok = 0")
         t_cases = time.perf_counter()

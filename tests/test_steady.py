@@ -3,6 +3,7 @@ states the whole walk keeps, and falls back to the whole walk when its tail cann
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -90,3 +91,19 @@ def test_lean_programs_compiled_ahead_are_the_ones_used(smoke_sw, whole):
     with pytest.raises(ValueError, match="lean"):  # programs made for the other setting
         steady.run(w, smoke_sw.variants, smoke_sw.spec.modes, spec, orbit_lag=lag, batch=batch,
                    programs=steady.compile_ahead(w, smoke_sw.variants, batch, spec, lag), lean=True)
+
+
+def test_a_steady_state_not_converged_says_why(smoke_sw, whole):
+    """The smoke sweep's real steady states converge (no reason given); copies made to fail each way
+    name the cause: a fall, too few strides after the switch (the walk too short), strides still changing."""
+    spec = smoke_sw.spec.steady
+    assert whole.converged.all() and steady.why_not_converged(whole, spec) == [None] * len(whole.converged)
+    n = len(whole.converged)
+    assert n == 2
+    no = np.zeros(n, bool)
+    why = steady.why_not_converged(dataclasses.replace(whole, converged=no, walking=np.array([False, True]),
+                                                       change_pct=np.array([np.nan, np.nan])), spec)
+    assert why[0] == "it did not keep walking" and "lengthen steady.after_switch_s" in why[1]
+    why = steady.why_not_converged(dataclasses.replace(whole, converged=np.array([True, False]),
+                                                       change_pct=np.array([0.1, 2.5])), spec)
+    assert why[0] is None and f"differ by 2.50 % > {spec.tolerance_pct:g} %" in why[1]
