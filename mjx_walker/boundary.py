@@ -204,7 +204,7 @@ def _run_round(sw, cases, w, todo, dims, grid_shape, mag_axis, out, fp, chunk, r
         res = engine.rollout(w, p, s, steps, chunk_steps=chunk, compact=spec.engine.compact, progress=bar,
                              checkpoint=out / f"checkpoint-round-{r}.npz", checkpoint_s=spec.engine.checkpoint_s,
                              resume=resume, fingerprint=f"{fp}|round-{r}", unroll=spec.engine.unroll,
-                             host_below=spec.engine.host_below, min_bucket=spec.engine.min_bucket or None)
+                             host_below=spec.engine.host_below, min_bucket=spec.engine.min_bucket)
     finally:
         bar.close()
     rd = {"idx": np.asarray([idx for idx, _d, _m in todo], np.int64).reshape(len(todo), len(dims)),

@@ -282,7 +282,7 @@ class Programs:
         self._note("lower", _cases(args), t0)
         return lowered
 
-    def _compile(self, lowered, n: int = -1):
+    def _compile(self, lowered, n: int):
         t0 = time.perf_counter()
         fn = lowered.compile()
         self._note("compile", n, t0)
@@ -393,7 +393,7 @@ def _plan(B: int, devices, host_below: int, host_devices, min_bucket: int | None
     Bp = _pad_to(B, top.n)
 
     def sizes_of(d: _Devices, n: int) -> list[int]:
-        return _bucket_sizes(n, d.n, min_bucket if min_bucket is not None else MIN_BUCKET["cpu" if d.cpu else "gpu"])
+        return _bucket_sizes(n, d.n, min_bucket or MIN_BUCKET["cpu" if d.cpu else "gpu"])
     sizes = sizes_of(top, Bp)
     if host is not None and top is main:  # below host_cap the buckets are the host's
         sizes = [sz for sz in sizes if sz > host_cap] + sizes_of(host, host_cap)
@@ -449,7 +449,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         must match on resume (it names the inputs that produced the saved batch).
       max_block: at most this many cases per call (None: all; on CPU with LAPACK calls: 256).
       devices: devices to shard the case axis over (default: all local devices).
-      min_bucket: compaction never shrinks the batch below this many cases (default: :data:`MIN_BUCKET`).
+      min_bucket: compaction never shrinks the batch below this many cases (None or 0: :data:`MIN_BUCKET`).
       unroll: steps per iteration of the device loop (``lax.fori_loop(unroll=...)``).
       host_below: a batch of at most this many cases runs on ``host_devices`` (0: never; see module
         docstring); host_devices: default the CPU devices (no-op when they are ``devices``).

@@ -251,11 +251,10 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     rec = {k: np.concatenate([r.records[k] for r in parts if r.records is not None], axis=1) for k in res.records}
     info = dict(res.info)
     for k in ("compile_s", "run_s", "wall_s", "chunks", "steps_computed", "compile_work_s", "precompile_misses",
-              "transfer_s"):
+              "transfer_s", "host_chunks"):
         info[k] = sum(r.info.get(k, 0) for r in parts)
     for k in ("chunk_end_t", "chunk_run_s", "batch_sizes", "active_per_chunk"):
         info[k] = [x for r in parts for x in r.info.get(k, [])]
-    info["host_chunks"] = sum(r.info.get("host_chunks", 0) for r in parts)
     info["start_t"] = parts[0].info.get("start_t")
     info["tail_steps"] = tail
     outcome = np.asarray(res.state.outcome)

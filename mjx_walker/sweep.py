@@ -549,7 +549,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
                     eng.lean_steady))
             tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
             engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=eng.compact, host_below=eng.host_below,
-                                 min_bucket=eng.min_bucket or None,
+                                 min_bucket=eng.min_bucket,
                                  background=True)  # lowered beside the steady states, not before them
             if steady_programs is not None:
                 steady_programs.lower_tail()  # (lean) after the rollout's: it is needed after them
@@ -583,7 +583,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             t_run = time.perf_counter()
             try:
                 res = engine.rollout(w, cases.p, cases.s, steps, chunk_steps=chunk, compact=eng.compact,
-                                     min_bucket=eng.min_bucket or None,
+                                     min_bucket=eng.min_bucket,
                                      progress=bar, checkpoint=out / "checkpoint.npz",
                                      checkpoint_s=eng.checkpoint_s, resume=resume, fingerprint=fp,
                                      interrupt_after_chunks=interrupt_after_chunks, unroll=eng.unroll,
