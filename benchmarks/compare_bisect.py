@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-from mjx_walker import results
+from mjx_walker.io import results
 
 
 def main(argv=None) -> int:

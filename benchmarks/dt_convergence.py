@@ -15,10 +15,10 @@ import json
 import time
 from pathlib import Path
 
-from mjx_walker import config as config_mod
-from mjx_walker.analysis import jsonable
-from mjx_walker.calibrate import check_modes
-from mjx_walker.config import RESET_MODES
+from mjx_walker.config import walker_config as config_mod
+from mjx_walker.analysis.gait import jsonable
+from mjx_walker.experiments.calibrate import check_modes
+from mjx_walker.config.walker_config import RESET_MODES
 
 
 def main(argv=None) -> int:

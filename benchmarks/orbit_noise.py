@@ -28,8 +28,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", a.float64)
-    from mjx_walker import config, engine, steady, walker
-    from mjx_walker.outcome import orbit_distance
+    from mjx_walker.config import walker_config as config
+    from mjx_walker import engine
+    from mjx_walker.engine import steady
+    from mjx_walker.model import walker
+    from mjx_walker.model.outcome import orbit_distance
 
     lag = int(round(a.lag / a.dt))
     cfg = config.load_config(None, {"sim.dt_s": a.dt, "sim.contact_damping": a.damping})

@@ -34,8 +34,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", not a.float32)
-    from mjx_walker import steady, sweep, walker
-    from mjx_walker.outcome import orbit_distance
+    from mjx_walker.engine import steady
+    from mjx_walker.experiments import sweep
+    from mjx_walker.model import walker
+    from mjx_walker.model.outcome import orbit_distance
 
     sw = sweep.load(a.sweep)
     w = walker.make_walker(sw.variants[0])

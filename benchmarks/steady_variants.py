@@ -16,7 +16,10 @@ import time
 import jax
 import numpy as np
 
-from mjx_walker import engine, steady, sweep, walker
+from mjx_walker import engine
+from mjx_walker.engine import steady
+from mjx_walker.experiments import sweep
+from mjx_walker.model import walker
 
 
 def main(argv=None) -> int:

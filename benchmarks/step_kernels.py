@@ -17,8 +17,10 @@ import time
 import jax
 import numpy as np
 
-from mjx_walker import config, engine, walker
-from mjx_walker.step import step
+from mjx_walker.config import walker_config as config
+from mjx_walker import engine
+from mjx_walker.model import walker
+from mjx_walker.model.step import step
 
 NOT_KERNELS = {"parameter", "tuple", "get-tuple-element", "bitcast", "constant", "after-all", "partition-id",
                "replica-id", "opt-barrier", "copy-start", "copy-done"}

@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     ap.add_argument("out_dir")
     ap.add_argument("--out", default=None, help="JSON file of the chunk rows")
     a = ap.parse_args(argv)
-    from mjx_walker import results
+    from mjx_walker.io import results
 
     ds = results.open_results(Path(a.out_dir) / "results.nc")
     tl = json.loads(ds.attrs.get("timeline", "{}"))

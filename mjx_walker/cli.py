@@ -1,4 +1,4 @@
-"""Command line: ``mjx-walker sweep | plot | walk | response | calibrate | modes | ablate | bench``.
+"""Command line: ``mjx-walker sweep | merge | plot | walk | response | calibrate | modes | ablate | bench``.
 
 Every option is checked by the same validation layer as the files (:mod:`mjx_walker.schema`) before
 anything is simulated. Exit codes: 0 done; 2 bad input (the message names the field and its
@@ -10,12 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
 
-from . import schema
-from .config import RESET_MODES, ConfigError
+from mjx_walker.config import schema
+from mjx_walker.config.walker_config import RESET_MODES, ConfigError
 
 
 def _num(lo, hi, unit, option, lo_open=False):
@@ -31,18 +32,22 @@ def _precision(name: str) -> None:
 
 
 def _overrides(items: list[str]) -> dict:
-    from .config import parse_override
+    from mjx_walker.config.walker_config import parse_override
 
     return dict(parse_override(t) for t in items)
 
 
-def _distributed(args) -> None:
-    """Multi-host runs: every host runs the same command with its own --process-id (README)."""
-    if getattr(args, "coordinator", None):
-        import jax
-
-        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
-                                   process_id=args.process_id)
+def _shard(text_value: str) -> tuple[int, int]:
+    """``--shard K/N``: shard K (0-based) of N."""
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text_value)
+    if not m:
+        raise argparse.ArgumentTypeError(f"--shard = {text_value!r}: must be K/N, e.g. 0/4 (shard K of N, K in "
+                                         "[0, N - 1])")
+    k, n = int(m.group(1)), int(m.group(2))
+    if n < 1 or k >= n:
+        raise argparse.ArgumentTypeError(f"--shard = {text_value!r}: N must be at least 1 and K in [0, N - 1]"
+                                         + (f" = [0, {n - 1}]" if n >= 1 else ""))
+    return k, n
 
 
 def _add_precision(p) -> None:
@@ -50,13 +55,7 @@ def _add_precision(p) -> None:
                    help="auto: float64 on CPU, float32 on GPU")
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mjx-walker", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
-    seconds = _num(0, 3600, "s", "--seconds", lo_open=True)
-    settle = _num(0, 600, "s", "--settle")
-
+def _add_sweep(sub) -> None:
     s = sub.add_parser("sweep", help="push-robustness sweep (paper Fig. 5): one batched rollout, resumable")
     s.add_argument("sweep", help="sweep TOML (e.g. sweeps/fig5.toml), or a shipped sweep's name (fig5, smoke)")
     s.add_argument("--out", required=True, help="run directory (results.nc, boundaries.csv, fig5.png, ...)")
@@ -66,14 +65,25 @@ def _parser() -> argparse.ArgumentParser:
                         "(controller.kappa=200); repeatable")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_precision(s)
-    s.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")
+    s.add_argument("--shard", type=_shard, default=None, metavar="K/N",
+                   help="run only shard K of N (every N-th case; a job array's task K) into OUT/shard-K-of-N; "
+                        "`mjx-walker merge OUT` joins the N shards")
+    s.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="one job over several processes (jax.distributed): process 0's address; process K runs "
+                        "shard K of --num-processes, process 0 merges them into OUT (a folder every host sees)")
     s.add_argument("--num-processes", type=schema.arg_type({"kind": "integer", "lo": 1, "hi": 100000},
-                                                            "--num-processes"), default=1)
+                                                            "--num-processes"), default=None, metavar="N",
+                   help="with --coordinator: the job's process count (one per host)")
     s.add_argument("--process-id", type=schema.arg_type({"kind": "integer", "lo": 0, "hi": 99999}, "--process-id"),
-                   default=0)
+                   default=None, metavar="K", help="with --coordinator: this process, in [0, N - 1] (0: the coordinator)")
 
+
+def _add_results_commands(sub) -> None:
     pl = sub.add_parser("plot", help="redraw a run's figures from its results files (never simulates)")
     pl.add_argument("dir", help="a sweep or response run directory")
+    me = sub.add_parser("merge", help="join the shards `sweep --shard K/N --out DIR` wrote into DIR/results.nc "
+                                      "(the results of one run; never simulates)")
+    me.add_argument("dir", help="the --out folder of the shards (it holds shard-K-of-N/ for K = 0 .. N-1)")
     co = sub.add_parser("compare", help="how two sweeps of the same grid differ (precision, early acceptance, GPUs)")
     co.add_argument("a", help="run directory (the reference)")
     co.add_argument("b", help="run directory")
@@ -81,10 +91,12 @@ def _parser() -> argparse.ArgumentParser:
     fi = sub.add_parser("findings", help="the paper's three Fig. 5 findings per walker, from a sweep's results.nc")
     fi.add_argument("dir", help="a finished sweep run directory (all four reset modes)")
 
+
+def _add_walk_and_response(sub) -> None:
     w = sub.add_parser("walk", help="run one walker and write metrics, trajectory, steady state and figures")
     w.add_argument("--config", default=None, help="walker TOML (default: the shipped configs/default.toml)")
     w.add_argument("--reset", default="none", choices=RESET_MODES, help="phase-reset mode (eqs. 6-7)")
-    w.add_argument("--seconds", type=seconds, default=10.0,
+    w.add_argument("--seconds", type=_num(0, 3600, "s", "--seconds", lo_open=True), default=10.0,
                    help="simulated seconds, counted after settling for a reset mode (0, 3600]")
     w.add_argument("--fixed-trunk", action="store_true", help="HAT held in place, feet in the air")
     w.add_argument("--out", default=None, help="output directory (default runs/walk-<reset>-<time>)")
@@ -109,6 +121,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true")
     _add_precision(r)
 
+
+def _add_calibration(sub) -> None:
+    seconds = _num(0, 3600, "s", "--seconds", lo_open=True)
+    settle = _num(0, 600, "s", "--settle")
     c = sub.add_parser("calibrate", help="CMA-ES search of the parameters the paper does not fix")
     c.add_argument("calib", help="calibration TOML (e.g. configs/calibrate.toml)")
     c.add_argument("--out", required=True, help="output directory (state, history, best config)")
@@ -133,6 +149,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default=None, help="write the results as JSON here")
     _add_precision(b)
 
+
+def _add_bench(sub) -> None:
     be = sub.add_parser("bench", help="throughput benchmark: MJX (this device), MuJoCo C processes; writes JSON")
     be.add_argument("--batches", type=schema.arg_type({"kind": "integer", "lo": 1, "hi": 10_000_000}, "--batches"),
                     nargs="+", default=None, help="batch sizes of the raw-throughput rows")
@@ -155,31 +173,81 @@ def _parser() -> argparse.ArgumentParser:
     be.add_argument("--out", default=None, help="results JSON (default benchmarks/results/<date>-<device>.json)")
     be.add_argument("--quiet", action="store_true")
     _add_precision(be)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mjx-walker", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    _add_sweep(sub)
+    _add_results_commands(sub)
+    _add_walk_and_response(sub)
+    _add_calibration(sub)
+    _add_bench(sub)
     return ap
 
 
-def _cpu_devices() -> None:
+def _check_multihost(args) -> None:
+    """The multi-process options agree (checked before JAX starts, so before anything is simulated)."""
+    if args.command != "sweep":
+        return
+    if args.coordinator is None:
+        if args.num_processes is not None or args.process_id is not None:
+            raise ConfigError("--num-processes / --process-id: only with --coordinator HOST:PORT (independent shards "
+                              "without a coordinator: --shard K/N)")
+        return
+    if args.shard is not None:
+        raise ConfigError("--shard with --coordinator: a distributed job shards the sweep itself (process K runs "
+                          "shard K of --num-processes); give one or the other")
+    if args.num_processes is None or args.process_id is None:
+        raise ConfigError("--coordinator: give --num-processes N and --process-id K too")
+    if args.process_id >= args.num_processes:
+        raise ConfigError(f"--process-id = {args.process_id}: must be in [0, {args.num_processes - 1}] "
+                          f"(--num-processes = {args.num_processes})")
+    if not re.fullmatch(r"\[?[\w.:-]+\]?:\d{1,5}", args.coordinator):
+        raise ConfigError(f"--coordinator = {args.coordinator!r}: must be HOST:PORT, e.g. 10.0.0.1:1234")
+
+
+def _distributed(args) -> None:
+    """A multi-process sweep (``--coordinator``): join the job before JAX starts its backends. Every
+    process then works on its own local devices only: the default device is its first one (JAX's
+    default, the job's first device, belongs to process 0: a ``device_put`` in another process fails)."""
+    if getattr(args, "coordinator", None):
+        import jax
+
+        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
+        jax.config.update("jax_default_device", jax.local_devices()[0])
+
+
+def _cpu_devices(start=None) -> None:
     """Let a CPU-only run use every core: one XLA host device per core (the engine shards the case axis
     over all local devices), unless ``XLA_FLAGS`` already chooses, or ``MJX_WALKER_CPU_DEVICES`` says how
-    many (1: off). Must run before JAX starts its backends; on a GPU the extra host devices stay unused."""
+    many (1: off). Must run before JAX starts its backends; on a GPU the extra host devices stay unused.
+    ``start``: called just before the backends start (``jax.distributed.initialize`` must come first)."""
+    start = start or (lambda: None)
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
+        start()
         return
     n = os.environ.get("MJX_WALKER_CPU_DEVICES", "") or str(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                                                             else os.cpu_count() or 1)
     if not n.isdigit() or int(n) < 1:
         raise ConfigError(f"MJX_WALKER_CPU_DEVICES = {n!r}: must be a positive integer")
-    if int(n) > 1:
-        os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
-        import jax
+    if int(n) == 1:
+        start()
+        return
+    os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+    import jax
 
-        try:
-            jax.devices()  # the backends read XLA_FLAGS now; processes started later get the user's own
-        finally:
-            if flags:
-                os.environ["XLA_FLAGS"] = flags
-            else:
-                os.environ.pop("XLA_FLAGS", None)
+    try:
+        start()
+        jax.devices()  # the backends read XLA_FLAGS now; processes started later get the user's own
+    finally:
+        if flags:
+            os.environ["XLA_FLAGS"] = flags
+        else:
+            os.environ.pop("XLA_FLAGS", None)
 
 
 def _compile_cache() -> None:
@@ -206,85 +274,99 @@ def _compile_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
 
 
+def _compare(args) -> int:
+    from mjx_walker.io import results
+
+    c = results.compare(results.open_results(args.a), results.open_results(args.b))
+    if args.out:
+        from mjx_walker.config.outputs import check_file_target
+
+        check_file_target(args.out).write_text(json.dumps(c, indent=2, default=float) + "\n")
+    print(json.dumps({k: v for k, v in c.items() if k != "moved"}))
+    return 0
+
+
+def _findings(args) -> int:
+    from mjx_walker.io import findings
+
+    try:
+        rows = findings.write(args.dir)
+    except ValueError as exc:
+        raise ConfigError(f"findings {args.dir}: {exc}") from None
+    print(findings.markdown(rows))
+    return 0
+
+
+def _walk(args) -> int:
+    from mjx_walker.config.walker_config import load_config
+    from mjx_walker.experiments.walk import walk
+
+    cfg = load_config(args.config, _overrides(args.set))
+    out = args.out or os.path.join("runs", f"walk-{args.reset}-{time.strftime('%Y%m%d-%H%M%S')}")
+    m = walk(cfg, reset=args.reset, seconds=args.seconds, fixed_trunk=args.fixed_trunk, out_dir=out,
+             progress_bar=not args.quiet, figures=not args.no_figures)
+    print(json.dumps({k: m[k] for k in ("outcome", "seconds", "cycle_s", "duty_factor", "speed_m_s",
+                                         "rms_deg") if k in m}))
+    print(f"wrote {Path(out).resolve()}")
+    return 0
+
+
+def _response(args) -> int:
+    from mjx_walker.experiments import response
+
+    out = args.out or os.path.join("runs", f"response-{time.strftime('%Y%m%d-%H%M%S')}")
+    res = response.run(args.config, out, reset=args.reset, magnitude=args.magnitude, timing=args.timing,
+                       duration=args.duration, seconds=args.seconds, overrides=_overrides(args.set),
+                       progress_bar=not args.quiet)
+    for r in res["cases"]:
+        print(json.dumps({k: r[k] for k in ("magnitude_N", "timing_pct", "outcome", "contact_shift_s")}))
+    print(f"wrote {Path(out).resolve()}")
+    return 0
+
+
+def _modes(args) -> int:
+    from mjx_walker.experiments.calibrate import check_modes
+
+    res = check_modes(args.configs, args.seconds, args.settle, args.out, overrides=_overrides(args.set))
+    for r in res:
+        print(r["config"], "ACCEPTED" if r["accepted"] else "not accepted",
+              {m: round(v, 3) for m, v in r["survived_s"].items()},
+              {m: {k: (mm or {}).get(k) for k in ("cycle_s", "duty_factor", "cycle_change_pct")}
+               for m, mm in r["metrics_by_mode"].items()})
+    return 0
+
+
+def _ablate(args) -> int:
+    from mjx_walker.experiments.calibrate import ablation
+
+    for r in ablation(args.base, args.calibrated, args.seconds, args.settle, args.out):
+        print(f"{r['reverted'][:70]:70s}", {m: round(v, 2) for m, v in r["walked_s"].items()})
+    return 0
+
+
+def _calibrate(args) -> int:
+    from mjx_walker.experiments.calibrate import calibrate, parse_seeds
+
+    seeds = parse_seeds(args.seeds, 0) if args.seeds is not None else None
+    calibrate(args.calib, args.out, resume=args.resume, seeds=seeds)
+    return 0
+
+
+def _bench(args) -> int:
+    from mjx_walker.experiments import bench
+
+    bench.main(args)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        _cpu_devices()
+        _check_multihost(args)
+        _cpu_devices(start=lambda: _distributed(args))
         _compile_cache()
         _precision(getattr(args, "precision", "auto"))
-        if args.command == "sweep":
-            return _sweep(args)
-        if args.command == "plot":
-            return _plot(args)
-        if args.command == "compare":
-            from . import results
-
-            c = results.compare(results.open_results(args.a), results.open_results(args.b))
-            if args.out:
-                from .outputs import check_file_target
-
-                check_file_target(args.out).write_text(json.dumps(c, indent=2, default=float) + "\n")
-            print(json.dumps({k: v for k, v in c.items() if k != "moved"}))
-            return 0
-        if args.command == "findings":
-            from . import findings
-
-            try:
-                rows = findings.write(args.dir)
-            except ValueError as exc:
-                raise ConfigError(f"findings {args.dir}: {exc}") from None
-            print(findings.markdown(rows))
-            return 0
-        if args.command == "walk":
-            from .config import load_config
-            from .walk import walk
-
-            cfg = load_config(args.config, _overrides(args.set))
-            out = args.out or os.path.join("runs", f"walk-{args.reset}-{time.strftime('%Y%m%d-%H%M%S')}")
-            m = walk(cfg, reset=args.reset, seconds=args.seconds, fixed_trunk=args.fixed_trunk, out_dir=out,
-                     progress_bar=not args.quiet, figures=not args.no_figures)
-            print(json.dumps({k: m[k] for k in ("outcome", "seconds", "cycle_s", "duty_factor", "speed_m_s",
-                                                 "rms_deg") if k in m}))
-            print(f"wrote {Path(out).resolve()}")
-            return 0
-        if args.command == "response":
-            from . import response
-
-            out = args.out or os.path.join("runs", f"response-{time.strftime('%Y%m%d-%H%M%S')}")
-            res = response.run(args.config, out, reset=args.reset, magnitude=args.magnitude, timing=args.timing,
-                               duration=args.duration, seconds=args.seconds, overrides=_overrides(args.set),
-                               progress_bar=not args.quiet)
-            for r in res["cases"]:
-                print(json.dumps({k: r[k] for k in ("magnitude_N", "timing_pct", "outcome", "contact_shift_s")}))
-            print(f"wrote {Path(out).resolve()}")
-            return 0
-        if args.command == "modes":
-            from .calibrate import check_modes
-
-            res = check_modes(args.configs, args.seconds, args.settle, args.out, overrides=_overrides(args.set))
-            for r in res:
-                print(r["config"], "ACCEPTED" if r["accepted"] else "not accepted",
-                      {m: round(v, 3) for m, v in r["survived_s"].items()},
-                      {m: {k: (mm or {}).get(k) for k in ("cycle_s", "duty_factor", "cycle_change_pct")}
-                       for m, mm in r["metrics_by_mode"].items()})
-            return 0
-        if args.command == "ablate":
-            from .calibrate import ablation
-
-            for r in ablation(args.base, args.calibrated, args.seconds, args.settle, args.out):
-                print(f"{r['reverted'][:70]:70s}", {m: round(v, 2) for m, v in r["walked_s"].items()})
-            return 0
-        if args.command == "calibrate":
-            from .calibrate import calibrate, parse_seeds
-
-            seeds = parse_seeds(args.seeds, 0) if args.seeds is not None else None
-            calibrate(args.calib, args.out, resume=args.resume, seeds=seeds)
-            return 0
-        if args.command == "bench":
-            from . import bench
-
-            bench.main(args)
-            return 0
+        return COMMANDS[args.command](args)
     except ConfigError as exc:
         print(f"mjx-walker: error: {exc}", file=sys.stderr)
         return 2
@@ -292,33 +374,60 @@ def main(argv: list[str] | None = None) -> int:
         msg = str(exc) or "interrupted"
         print(f"\nmjx-walker: {msg}", file=sys.stderr)
         return 130
-    return 2
+    except _shard_failed() as exc:
+        print(f"mjx-walker: error: {exc}", file=sys.stderr)
+        return 1
 
 
-def _sweep(args) -> int:
-    from . import sweep
+def _shard_failed():
+    """The failure of another process of a distributed sweep (imported only once one was run)."""
+    mod = sys.modules.get("mjx_walker.experiments.shards")
+    return mod.ShardFailed if mod is not None else ()
 
-    _distributed(args)
-    sw = sweep.load(args.sweep, args.set)
-    log = (lambda m: print(m, file=sys.stderr, flush=True))
-    ds = sweep.run(sw, args.out, resume=args.resume, progress_bar=not args.quiet, log=log)
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _summary(ds, out) -> None:
     print(json.dumps({"cases": int(ds.attrs["cases"]), "wall_s": round(float(ds.attrs["wall_s"]), 2),
                       "run_s": round(float(ds.attrs["run_s"]), 2), "compile_s": round(float(ds.attrs["compile_s"]), 2),
                       "device": ds.attrs["device"], "dtype": ds.attrs["dtype"]}))
-    print(f"wrote {Path(args.out).resolve()}")
+    print(f"wrote {Path(out).resolve()}")
+
+
+def _sweep(args) -> int:
+    from mjx_walker.experiments import sweep
+
+    sw = sweep.load(args.sweep, args.set)
+    if args.coordinator:
+        from mjx_walker.experiments import shards
+
+        ds = shards.run_distributed(sw, args.out, args.process_id, args.num_processes, resume=args.resume,
+                                    progress_bar=not args.quiet, log=_log)
+    else:
+        ds = sweep.run(sw, args.out, resume=args.resume, progress_bar=not args.quiet, log=_log, shard=args.shard)
+    _summary(ds, sweep.shard_folder(args.out, args.shard) if args.shard else args.out)
+    return 0
+
+
+def _merge(args) -> int:
+    from mjx_walker.experiments import shards
+
+    _summary(shards.merge(args.dir, log=_log), args.dir)
     return 0
 
 
 def _plot(args) -> int:
-    from . import results
+    from mjx_walker.io import plots, results
 
     d = Path(args.dir)
     done = []
     if (d / "results.nc").is_file():
-        results.write_derived(results.open_results(d), d)
+        plots.write_derived(results.open_results(d), d)
         done += ["boundaries.csv", "fig5.png"]
     if (d / "response.json").is_file():
-        from . import response
+        from mjx_walker.experiments import response
 
         response.redraw(d)
         done.append("fig6.png")
@@ -326,6 +435,11 @@ def _plot(args) -> int:
         raise ConfigError(f"plot {d}: no results.nc or response.json there (nothing to draw)")
     print(f"redrew {', '.join(done)} in {d.resolve()}")
     return 0
+
+
+COMMANDS = {"sweep": _sweep, "merge": _merge, "plot": _plot, "compare": _compare, "findings": _findings,
+            "walk": _walk, "response": _response, "modes": _modes, "ablate": _ablate, "calibrate": _calibrate,
+            "bench": _bench}
 
 
 if __name__ == "__main__":

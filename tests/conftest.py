@@ -22,7 +22,8 @@ jax.config.update("jax_enable_x64", True)
 
 import pytest  # noqa: E402
 
-from mjx_walker import config, walker  # noqa: E402
+from mjx_walker.config import walker_config as config
+from mjx_walker.model import walker  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / "configs" / "default.toml"

@@ -7,9 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mjx_walker import boundary, results, sweep
-from mjx_walker.config import ConfigError
-from mjx_walker.state import Outcome
+from mjx_walker.experiments import bisect as boundary
+from mjx_walker.io import results
+from mjx_walker.experiments import sweep
+from mjx_walker.config.walker_config import ConfigError
+from mjx_walker.model.state import Outcome
 
 W, F, U, S = Outcome.WALKING, Outcome.FELL, Outcome.UNSTABLE, Outcome.STALLED
 MAGS = [-15.0, -10.0, -5.0, 5.0, 10.0, 15.0]
@@ -108,6 +110,7 @@ def test_bisect_narrows_every_bracketed_limit_inside_the_grids_bracket(tiny):
         assert abs(fail - lo) <= 120 / 4 ** ds.attrs["bisect_rounds"] + 1e-9
 
 
+@pytest.mark.slow
 def test_probes_are_the_grid_cases_at_those_magnitudes(tiny):
     """A grid sweep over the first round's pushes gives the probes' outcomes (same start, timing, horizon)."""
     sw, d, ds = tiny
@@ -124,6 +127,7 @@ def test_probes_are_the_grid_cases_at_those_magnitudes(tiny):
     assert got == want
 
 
+@pytest.mark.slow
 def test_an_interrupted_search_resumes_to_the_same_results(tiny, monkeypatch):
     sw, d, ds = tiny
     real = boundary._run_round

@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_walker import calibrate, config, muscles
-from mjx_walker.config import ConfigError
+from mjx_walker.experiments import calibrate
+from mjx_walker.config import walker_config as config
+from mjx_walker.model import muscles
+from mjx_walker.config.walker_config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 CALIB = ROOT / "configs" / "calibrate.toml"
@@ -119,12 +121,13 @@ def test_model_sections_cannot_be_searched(tmp_path):
     spec = calibrate.load_spec(CALIB)
     a = config.load_config(spec.base_config)
     b = config.load_config(spec.base_config, {"body.thigh_length_m": 0.35})
-    from mjx_walker import walker
+    from mjx_walker.model import walker
     with pytest.raises(ConfigError, match="share the body, joints and sim"):
         calibrate.evaluate_jobs(walker.make_walker(a), [calibrate.Job(a, "none", 0.0, 0.01),
                                                         calibrate.Job(b, "none", 0.0, 0.01)], 1.0, 0.005)
 
 
+@pytest.mark.slow
 def test_several_seeds_share_one_batch_and_keep_their_own_outputs(tmp_path):
     """--seeds: independent searches (each its own folder, history and best config) in one rollout per
     generation; different seeds sample different candidates."""

@@ -66,19 +66,26 @@ def test_steady_state_restarts_the_run(short_walk):
     assert t == pytest.approx(z["right_hc_t"].max() + float(z["dt"]), abs=1e-9)
 
 
-@pytest.mark.parametrize("args, field", [
+_BAD_ARGUMENTS = [
     (("--seconds", "-1"), "--seconds"),
     (("--reset", "sometimes"), "--reset"),
     (("--set", "controller.kappa=-5"), "controller.kappa"),
     (("--set", "controller.kapa=5"), "controller.kapa"),
     (("--fixed-trunk", "--reset", "both"), "reset"),
-])
+]
+# the fast tier runs a sample of these (each a CLI process); the slow tier runs them all
+_FAST_BAD_ARGUMENTS = [0, 2]
+
+
+@pytest.mark.parametrize("args, field", [c if k in _FAST_BAD_ARGUMENTS else pytest.param(*c, marks=pytest.mark.slow)
+                                     for k, c in enumerate(_BAD_ARGUMENTS)])
 def test_bad_arguments_exit_2_naming_the_field(tmp_path, args, field):
     r = _cli("walk", "--seconds", "0.1", "--out", str(tmp_path / "x"), *args, cwd=tmp_path)
     assert r.returncode == 2
     assert field in r.stderr
 
 
+@pytest.mark.slow
 def test_reset_mode_walk_counts_after_settling_and_measures_speed_from_the_trajectory(tmp_path):
     """With a reset mode, the counted seconds start after settling, and the speed is the hip's own
     displacement over the steady window (regression: window and events in the same time base)."""
@@ -100,13 +107,15 @@ def test_reset_mode_walk_counts_after_settling_and_measures_speed_from_the_traje
     assert all(t0 - 1e-9 <= t <= t1 + 1e-9 for t in z["right_hc_t"] if t0 <= t <= t1)
 
 
+@pytest.mark.slow
 def test_run_restarted_from_steady_state_reproduces_the_original(short_walk):
     """steady_state.npz is a complete restart point: continuing from it reproduces the original run."""
     import jax
 
-    from mjx_walker import config, walker
-    from mjx_walker.step import step
-    from mjx_walker.walk import load_state
+    from mjx_walker.config import walker_config as config
+    from mjx_walker.model import walker
+    from mjx_walker.model.step import step
+    from mjx_walker.experiments.walk import load_state
 
     cfg = config.load_config(short_walk / "config.toml")
     w = walker.make_walker(cfg)
@@ -153,10 +162,11 @@ def test_smoke_sweep_through_the_cli_and_plot_redraws_it(tmp_path):
     assert r.returncode == 2 and "--resume" in r.stderr  # a finished run is not silently redone
 
 
+@pytest.mark.slow
 def test_sigint_saves_progress_and_resume_finishes_identically(tmp_path):
     """Ctrl-C during the batched rollout: exit 130 with a checkpoint; --resume gives the arrays of an
     uninterrupted run of the same sweep."""
-    from mjx_walker import results
+    from mjx_walker.io import results
 
     # 20 s of horizon: the rollout runs for several seconds, well past its first 1 s checkpoint (its
     # programs are compiled while the steady states run, so no compile lengthens the first chunk)
@@ -188,7 +198,7 @@ def test_sigint_saves_progress_and_resume_finishes_identically(tmp_path):
         np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
 
 
-@pytest.mark.parametrize("args, fragment", [
+_BAD_OPTIONS = [
     (("sweep", "smoke", "--out", "X", "--set", "horizon_s=-1"), "horizon_s = -1"),
     (("sweep", "smoke", "--out", "X", "--set", "controller.kappa=nan"), "\"controller.kappa\" = nan: must be a finite"),
     (("sweep", "nosuch", "--out", "X"), "sweep file not found"),
@@ -209,7 +219,13 @@ def test_sigint_saves_progress_and_resume_finishes_identically(tmp_path):
     (("walk", "--set", "reference.n_harmonics=" + "9" * 400), "must be an integer in [1, 30]"),
     (("bench", "--batches", "0"), "--batches = 0: must be an integer in [1, 10000000]"),
     (("calibrate", "CALIB", "--out", "X", "--seeds", "8-1"), "--seeds"),
-])
+]
+# the fast tier runs a sample of these (each a CLI process); the slow tier runs them all
+_FAST_BAD_OPTIONS = [0, 2, 3, 8, 12, 16, 18, 19]
+
+
+@pytest.mark.parametrize("args, fragment", [c if k in _FAST_BAD_OPTIONS else pytest.param(*c, marks=pytest.mark.slow)
+                                     for k, c in enumerate(_BAD_OPTIONS)])
 def test_bad_options_exit_2_before_simulating(tmp_path, args, fragment):
     """Options outside the config are checked like config values (range, unit, exit 2), before anything runs."""
     args = [str(ROOT / "configs" / "default.toml") if a == "CFG" else
@@ -253,6 +269,7 @@ def test_ablate_refuses_an_incomplete_base_config(tmp_path):
     assert r.returncode == 2 and "unknown key 'extra'" in r.stderr
 
 
+@pytest.mark.slow
 def test_non_editable_install_finds_its_configs_and_sweeps(tmp_path):
     """A wheel (what `pip install .` installs) carries configs/ and sweeps/; run from elsewhere it finds them."""
     wheel = tmp_path / "wheel"

@@ -10,8 +10,9 @@ import tomllib
 
 import pytest
 
-from mjx_walker import muscles, config
-from mjx_walker.config import ConfigError
+from mjx_walker.model import muscles
+from mjx_walker.config import walker_config as config
+from mjx_walker.config.walker_config import ConfigError
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from mjx_walker import walk
-from mjx_walker.config import load_config
+from mjx_walker.experiments import walk
+from mjx_walker.config.walker_config import load_config
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,13 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_walker import config, engine, walker
-from mjx_walker.config import ConfigError
-from mjx_walker.state import Outcome
-from mjx_walker.step import step
+from mjx_walker.config import walker_config as config
+from mjx_walker import engine
+from mjx_walker.engine.programs import ahead_args
+from mjx_walker.model import walker
+from mjx_walker.config.walker_config import ConfigError
+from mjx_walker.model.state import Outcome
+from mjx_walker.model.step import step
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -58,16 +61,18 @@ def test_rollout_equals_a_plain_step_loop(dw, default_cfg):
     n = 600
     res = engine.rollout(dw, p, s, n, chunk_steps=200, recorder=engine.Recorder(100, engine.lean_sample),
                          stop_when_done=False)
+    loop = jax.jit(lambda pi, s: jax.lax.fori_loop(0, n, lambda k, s: step(dw, pi, s), s))  # one program for both
     for i in range(2):
         pi = jax.tree_util.tree_map(lambda x: x[i], p)
         si = jax.tree_util.tree_map(lambda x: x[i], s)
-        ref = jax.jit(lambda s: jax.lax.fori_loop(0, n, lambda k, s: step(dw, pi, s), s))(si)
+        ref = loop(pi, si)
         np.testing.assert_allclose(res.state.qpos[i], np.asarray(ref.qpos), rtol=0, atol=1e-12)
         assert res.records["qpos"].shape == (2, 6, 9)
         np.testing.assert_allclose(res.records["qpos"][i, -1], np.asarray(ref.qpos), atol=1e-12)
     assert res.info["steps_computed"] == 2 * 600
 
 
+@pytest.mark.slow
 def test_compaction_changes_nothing_but_the_work(dw, default_cfg):
     """Gathering the running cases into smaller batches gives the same outcomes and states (float64),
     with fewer case-steps computed, and ended cases frozen at their outcome."""
@@ -89,6 +94,7 @@ def test_compaction_changes_nothing_but_the_work(dw, default_cfg):
     assert np.all(comp.state.step[~walking] == comp.state.outcome_step[~walking])
 
 
+@pytest.mark.slow
 def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
     """``precompile=True`` compiles every bucket at the start, in threads: the rollout then compiles
     nothing on demand (no signature it did not foresee) and its arrays equal the serial run's bit for bit."""
@@ -107,7 +113,7 @@ def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
     with pytest.raises(ValueError, match="unroll"):
         engine.rollout(dw, p, s, 3000, programs=progs, unroll=2, **kw)
     sizes = sorted(set(ref.info["batch_sizes"]), reverse=True)
-    devs = engine._Devices()
+    devs = engine.Devices()
     args = [(engine.abstract(p, n, devs), engine.abstract(s, n, devs), None) for n in sizes]
     progs.ahead(args, background=True)  # lowered on the lowering thread, as the sweep does
     again = engine.rollout(dw, p, s, 3000, programs=progs, **kw)
@@ -122,10 +128,11 @@ def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
     # compiles it to look for LAPACK); with max_block, sizes above it run, and are compiled, as blocks
     lead = lambda args: [int(a[1].step.shape[0]) for a in args]
     big = [1000, 500, 250]
-    assert lead(engine._ahead_args(p, s, None, big, lambda n: devs, None)) == big
-    assert lead(engine._ahead_args(p, s, None, big, lambda n: devs, 256)) == [256, 250]
+    assert lead(ahead_args(p, s, None, big, devs, None)) == big
+    assert lead(ahead_args(p, s, None, big, devs, 256)) == [256, 250]
 
 
+@pytest.mark.slow
 def test_interrupted_rollout_resumes_to_the_same_arrays(dw, default_cfg, tmp_path):
     """Interrupt after 2 chunks (checkpoint written), resume: every final array equals an uninterrupted run."""
     p = _pushed_batch(default_cfg, FORCES)
@@ -171,6 +178,7 @@ _LARGE = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jacobian, blocks", [("sparse", 1), ("dense", 5)])
 def test_cpu_batch_over_1000_cases_finishes(tmp_path, jacobian, blocks):
     """Regression (CPU hang): 1100 cases in one rollout finish. The default (sparse, pure-JAX mass matrix)
@@ -201,18 +209,12 @@ _SHARDED = textwrap.dedent("""
                       for f in forces])
     s = engine.init_batch(w, p)
     res = engine.rollout(w, p, s, 2000, chunk_steps=200, compact=True, min_bucket=2)
-    extra = {}
-    if len(jax.local_devices()) == 2:  # the tail handed to another device set (as a GPU hands it to the host)
-        h = engine.rollout(w, p, s, 2000, chunk_steps=200, compact=True, min_bucket=2, host_below=4,
-                           host_devices=jax.local_devices()[1:], precompile=True)
-        assert h.info["precompile_misses"] == 0, h.info
-        extra = dict(h_outcome=h.state.outcome, h_qpos=h.state.qpos, h_step=h.state.step,
-                     h_chunks=h.info["host_chunks"], h_sizes=np.asarray(h.info["batch_sizes"]))
     np.savez(sys.argv[3], outcome=res.state.outcome, qpos=res.state.qpos, step=res.state.step,
-             devices=len(res.info["devices"]), **extra)
+             devices=len(res.info["devices"]))
 """)
 
 
+@pytest.mark.slow
 def test_two_forced_cpu_devices_equal_one(tmp_path):
     """The case axis sharded over 2 (forced) CPU devices gives the outcomes and states of 1 device."""
     script = tmp_path / "sharded.py"
@@ -230,10 +232,3 @@ def test_two_forced_cpu_devices_equal_one(tmp_path):
     np.testing.assert_array_equal(out[1]["step"], out[2]["step"])
     np.testing.assert_allclose(out[1]["qpos"], out[2]["qpos"], rtol=0, atol=1e-9)
     assert set(out[1]["outcome"].tolist()) >= {Outcome.WALKING, Outcome.FELL}
-    # host_below: once the 2 falls leave 3 running cases (<= 4), the rest run on the other device set,
-    # with the same states as without the hand-over
-    h = out[2]
-    assert int(h["h_chunks"]) > 0 and h["h_sizes"][0] == 6 and h["h_sizes"][-1] == 4, h["h_sizes"]
-    np.testing.assert_array_equal(h["h_outcome"], out[1]["outcome"])
-    np.testing.assert_array_equal(h["h_step"], out[1]["step"])
-    np.testing.assert_allclose(h["h_qpos"], out[1]["qpos"], rtol=0, atol=1e-9)

@@ -14,8 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_walker import body, config, contact, muscles, oscillators, reference
-from mjx_walker.config import MUSCLES
+from mjx_walker.model import body
+from mjx_walker.config import walker_config as config
+from mjx_walker.model import contact
+from mjx_walker.model import muscles
+from mjx_walker.model import oscillators
+from mjx_walker.model import reference
+from mjx_walker.config.walker_config import MUSCLES
 
 MI = {m: i for i, m in enumerate(MUSCLES)}
 NEUTRAL = np.array([0.0, -0.52, 0.0])

@@ -11,8 +11,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_walker import baseline, config, contact, delays, engine, findings, response, steady, walker
-from mjx_walker.state import Outcome
+from mjx_walker.experiments import baseline
+from mjx_walker.config import walker_config as config
+from mjx_walker.model import contact
+from mjx_walker.model import delays
+from mjx_walker import engine
+from mjx_walker.io import findings
+from mjx_walker.experiments import response
+from mjx_walker.engine import steady
+from mjx_walker.model import walker
+from mjx_walker.model.state import Outcome
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "configs" / "default.toml"
@@ -185,7 +193,7 @@ def test_mujoco_c_baseline_steps_the_same_model_as_mjx():
     p = p.replace(push_force=np.asarray(-60.0), push_start=np.int32(1500), push_steps=np.int32(200))
     s = jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
     c = baseline.run(baseline.from_state(cfg, p, s), 4000)
-    from mjx_walker.step import step
+    from mjx_walker.model.step import step
 
     ref = jax.jit(lambda s: jax.lax.fori_loop(0, 4000, lambda i, s: step(w, p, s), s))(s)
     np.testing.assert_allclose(c.d.qpos, np.asarray(ref.qpos), atol=1e-9)

@@ -11,7 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_walker import config, contact, linalg, step as step_mod, walker
+from mjx_walker.config import walker_config as config
+from mjx_walker.model import contact
+from mjx_walker.model import linalg
+from mjx_walker.model import step as step_mod
+from mjx_walker.model import walker
 
 
 def test_small_cholesky_solve_matches_numpy():
@@ -50,6 +54,7 @@ def test_damping_matrix_is_minus_the_ground_forces_velocity_derivative(w, params
     assert step_mod._ground(w, params, sunk, d)[-1] is None  # explicit (default): no matrix is built
 
 
+@pytest.mark.slow
 def test_implicit_step_without_ground_damping_equals_the_explicit_step(cfg, sunk):
     no_damp = config.load_config(None, {"ground.cx_Ns_m": 0.0, "ground.cz_Ns_m": 0.0})
     p = walker.params_from_config(dataclasses.replace(cfg, ground=no_damp.ground))
@@ -73,6 +78,7 @@ def test_contact_damping_is_a_compiled_model_choice_and_validated():
     assert not walker.make_walker(config.load_config(None)).implicit_contact
 
 
+@pytest.mark.slow
 def test_recorded_ground_force_is_the_force_the_implicit_step_applied(cfg, params, sunk):
     """The GRF recorded after an implicit step is the force the step applied: the start-of-step force
     with each damper evaluated at the end-of-step velocity (F - c J dv), not the start-of-step force."""

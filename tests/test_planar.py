@@ -11,9 +11,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_walker import config, planar, push, walker
-from mjx_walker import step as step_mod
-from mjx_walker._mjx import mjx
+from mjx_walker.config import walker_config as config
+from mjx_walker.model import planar
+from mjx_walker.model import push
+from mjx_walker.model import walker
+from mjx_walker.model import step as step_mod
+from mjx_walker.model._mjx import mjx
 
 
 def _mjx_full(w, qpos, qvel):
@@ -24,7 +27,7 @@ def _mjx_full(w, qpos, qvel):
     return d
 
 
-@pytest.mark.parametrize("fixed_trunk", [False, True])
+@pytest.mark.parametrize("fixed_trunk", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_planar_quantities_equal_mjx(cfg, params, fixed_trunk):
     w = walker.make_walker(cfg, fixed_trunk=fixed_trunk)
     t = planar.tree(w.mj_model)
@@ -56,6 +59,7 @@ def test_planar_quantities_equal_mjx(cfg, params, fixed_trunk):
         assert np.linalg.eigvalsh(np.asarray(k.mass)).min() > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damping", ["explicit", "implicit"])
 def test_planar_step_and_a_walking_second_equal_mjx(damping):
     cfg = config.load_config(None, {"sim.contact_damping": damping})
@@ -170,11 +174,11 @@ def test_dynamics_is_a_validated_compiled_model_choice():
         config.load_config(None, {"sim.dynamics": "warp"})
     a, b = config.load_config(None), config.load_config(None, {"sim.dynamics": "planar"})
     assert a.sim.dynamics == "mjx"
-    from mjx_walker import body
+    from mjx_walker.model import body
     assert body.model_key(a) != body.model_key(b) and body.is_model_key("sim.dynamics")
 
 
 def test_bench_rows_name_the_dynamics():
-    from mjx_walker import bench
+    from mjx_walker.experiments import bench
     row = bench.raw_row(config.load_config(None, {"sim.dynamics": "planar"}), 2, 0.01)
     assert row["dynamics"] == "planar" and row["steps"] == 2 * 20 and row["steps_per_s"] > 0

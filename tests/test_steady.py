@@ -1,5 +1,5 @@
-"""Steady states (:mod:`mjx_walker.steady`): the lean rollout (``engine.lean_steady``) keeps the steady
-states the whole walk keeps, and falls back to the whole walk when its tail cannot hold them."""
+"""Steady states (:mod:`mjx_walker.engine.steady`): the program compiled ahead is the one the steady
+states use, and a steady state that did not converge says why."""
 
 from __future__ import annotations
 
@@ -10,15 +10,16 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_walker import steady, sweep, walker
+from mjx_walker.engine import steady
+from mjx_walker.experiments import sweep
+from mjx_walker.model import walker
 
 SMOKE = Path(__file__).resolve().parents[1] / "sweeps" / "smoke.toml"
 
 
-def _run(sw, lean, **kw):
+def _run(sw, **kw):
     w = walker.make_walker(sw.variants[0])
-    return steady.run(w, sw.variants, sw.spec.modes, sw.spec.steady, orbit_lag=sweep.orbit_lag_steps(sw),
-                      lean=lean, **kw)
+    return steady.run(w, sw.variants, sw.spec.modes, sw.spec.steady, orbit_lag=sweep.orbit_lag_steps(sw), **kw)
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,7 @@ def smoke_sw():
 
 @pytest.fixture(scope="module")
 def whole(smoke_sw):
-    return _run(smoke_sw, lean=False)
+    return _run(smoke_sw)
 
 
 def _same(a: steady.Steady, b: steady.Steady):
@@ -44,53 +45,19 @@ def _same(a: steady.Steady, b: steady.Steady):
         np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=1e-12, err_msg=k)
 
 
-def test_lean_steady_states_are_the_whole_walks(smoke_sw, whole):
-    """Sampling heel contacts every 0.1 s and keeping snapshots only in the last chunks changes no
-    steady state, stride or reference state (the walk is split: its tail is shorter than it)."""
-    lean = _run(smoke_sw, lean=True)
-    total = steady._steps(smoke_sw.spec.steady, smoke_sw.dt)[1]
-    assert lean.info["tail_steps"] < total and whole.info["tail_steps"] == total
-    assert "lean_fallback" not in lean.info
-    settle = steady._steps(smoke_sw.spec.steady, smoke_sw.dt)[0]
-    assert whole.walking.all() and all((o.step > settle).all() for o in whole.orbit_state)  # references taken
-    _same(lean, whole)
-    assert lean.info["steps_computed"] == whole.info["steps_computed"]  # the same walk, in two parts
-
-
-def test_lean_steady_states_fall_back_to_the_whole_walk(smoke_sw, whole, monkeypatch):
-    """A tail too short for a stride (here forced: 0.1 s, so the bulk, in whole chunks, runs to the end
-    and the tail takes no snapshot) cannot hold the snapshots: the steady states are run again whole,
-    and are the whole walk's (the programs are the other test's: nothing new to compile)."""
-    setup = steady._setup
-
-    def short_tail(*a, **k):
-        kw = setup(*a, **k)
-        if a[3] if len(a) > 3 else k.get("lean"):
-            kw.update(tail=kw["recorder"].every)
-        return kw
-
-    monkeypatch.setattr(steady, "_setup", short_tail)
-    lean = _run(smoke_sw, lean=True)
-    assert lean.info.get("lean_fallback") == 1
-    _same(lean, whole)
-
-
-def test_lean_programs_compiled_ahead_are_the_ones_used(smoke_sw, whole):
-    """The sweep's path: the bulk's program lowered ahead, the tail's lowered later (``lower_tail``);
-    the steady states compile nothing on demand and are the whole walk's."""
+def test_programs_compiled_ahead_are_the_ones_used(smoke_sw, whole):
+    """The sweep's path: the steady states' program lowered ahead; the steady states compile nothing on
+    demand and are the ones computed without compiling ahead."""
     w = walker.make_walker(smoke_sw.variants[0])
     spec, lag = smoke_sw.spec.steady, sweep.orbit_lag_steps(smoke_sw)
     batch = steady.start(w, smoke_sw.variants, smoke_sw.spec.modes, spec)
-    with steady.compile_ahead(w, smoke_sw.variants, batch, spec, lag, lean=True) as progs:
-        assert progs.bulk is not None and progs._tail_args is not None  # the tail waits for lower_tail
-        progs.lower_tail()
+    with steady.compile_ahead(w, batch, spec, lag) as progs:
         st = steady.run(w, smoke_sw.variants, smoke_sw.spec.modes, spec, orbit_lag=lag, batch=batch,
-                        programs=progs, lean=True)
-    assert st.info["precompile_misses"] == 0 and progs.tail.misses == 0 and progs.bulk.misses == 0
+                        programs=progs)
+    assert st.info["precompile_misses"] == 0 and progs.misses == 0
+    settle = steady._steps(spec, smoke_sw.dt)[0]
+    assert whole.walking.all() and all((o.step > settle).all() for o in whole.orbit_state)  # references taken
     _same(st, whole)
-    with pytest.raises(ValueError, match="lean"):  # programs made for the other setting
-        steady.run(w, smoke_sw.variants, smoke_sw.spec.modes, spec, orbit_lag=lag, batch=batch,
-                   programs=steady.compile_ahead(w, smoke_sw.variants, batch, spec, lag), lean=True)
 
 
 def test_a_steady_state_not_converged_says_why(smoke_sw, whole):

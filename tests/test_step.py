@@ -19,10 +19,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_walker import push, walker
-from mjx_walker._mjx import mjx
-from mjx_walker.state import Outcome
-from mjx_walker.step import step
+from mjx_walker.model import push
+from mjx_walker.model import walker
+from mjx_walker.model._mjx import mjx
+from mjx_walker.model.state import Outcome
+from mjx_walker.model.step import step
 
 REPO = Path(__file__).resolve().parents[1]
 CHUNK = 200
@@ -95,7 +96,7 @@ def test_stages_equal_mjx_forward_pipeline(w, params):
     """Our MJX stages (kinematics, com_pos, crb; com_vel, passive, rne; Euler) give the same next state
     as MJX's fwd_position / fwd_velocity / fwd_acceleration / euler for the same applied force, at a
     mid-stride state and a random force (float64: to round-off)."""
-    from mjx_walker import step as step_mod
+    from mjx_walker.model import step as step_mod
 
     s = walker.init_state(w, params)
     s = jax.jit(lambda s: jax.lax.fori_loop(0, 400, lambda i, s: step(w, params, s), s))(s)
@@ -311,6 +312,7 @@ def test_velocity_limit_is_unstable(sim, params, w):
 # energy
 # --------------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_passive_legs_only_lose_energy(cfg):
     """Fixed trunk, muscles off: the swinging legs' mechanical energy never rises; it falls by sum b qdot^2 dt."""
     wf = walker.make_walker(cfg, fixed_trunk=True)

@@ -15,9 +15,14 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_walker import config, engine, results, schema, sweep, walker
-from mjx_walker.config import ConfigError
-from mjx_walker.state import Outcome
+from mjx_walker.config import walker_config as config
+from mjx_walker import engine
+from mjx_walker.io import results
+from mjx_walker.config import schema
+from mjx_walker.experiments import sweep
+from mjx_walker.model import walker
+from mjx_walker.config.walker_config import ConfigError
+from mjx_walker.model.state import Outcome
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "smoke.toml"
@@ -86,8 +91,10 @@ def _mutated(tmp_path, edit, name="s.toml"):
     (lambda t: t.replace("settle_s = 2.0", "settle_s = nan"), "must be a finite number"),
     (lambda t: t.replace("strides = 2", "strides = 2.5"), "steady.strides = 2.5: must be an integer in [2, 100]"),
     (lambda t: t + "\n[[variant]]\nname = \"a\"\n[[variant]]\nname = \"a\"\n", "'a' is given twice"),
-    (lambda t: t + "\n[engine]\nswitch_interval_ms = -1\n", "engine.switch_interval_ms = -1: allowed range is [0, 100] ms"),
-    (lambda t: t + "\n[engine]\nmin_bucket = 2.5\n", "engine.min_bucket = 2.5: must be an integer"),
+    (lambda t: t + "\n[engine]\nchunk_s = 0\n", "engine.chunk_s = 0: allowed range is [0.001, 10] s"),
+    # options removed in 0.5 (they measured no gain) are unknown keys now, not silently ignored
+    (lambda t: t + "\n[engine]\nhost_below = 64\n", "unknown key 'engine.host_below'"),
+    (lambda t: t + "\n[engine]\nlean_steady = true\n", "unknown key 'engine.lean_steady'"),
 ])
 def test_bad_sweep_files_are_rejected_naming_the_field(tmp_path, edit, fragment):
     with pytest.raises(ConfigError) as exc:
@@ -270,6 +277,7 @@ def multi(smoke, tmp_path_factory):
     return sw, sweep.run(sw, out / "run", progress_bar=False)
 
 
+@pytest.mark.slow
 def test_several_configs_in_one_sweep_equal_separate_sweeps(smoke, multi):
     _, _, ds = smoke
     sw, dm = multi
@@ -295,6 +303,7 @@ def test_restart_on_host_arrays_equals_the_device_restart(smoke):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path, monkeypatch):
     """``engine.precompile`` (the default): the steady states' program is compiled ahead, then the
     rollout's from a template batch while the steady states run. The template has the real batch's
@@ -319,10 +328,10 @@ def test_compiling_ahead_changes_nothing_but_the_wait(multi, tmp_path, monkeypat
         assert np.all(np.diff(ends) > 0)
     assert tl["steady_chunk_end_s"][-1] <= tl["rollout_start_s"]
     serial = sweep.load(text_=sw.source, overrides=["engine.precompile=false"])
-    before, calls = sys.getswitchinterval(), []  # the run sets engine.switch_interval_ms, then restores it
+    before, calls = sys.getswitchinterval(), []  # the run sets SWITCH_INTERVAL_MS, then restores it
     monkeypatch.setattr(sweep.sys, "setswitchinterval", calls.append)
     ds = sweep.run(serial, tmp_path / "serial", progress_bar=False)
-    assert calls == [serial.spec.engine.switch_interval_ms / 1000.0, before]
+    assert calls == [sweep.SWITCH_INTERVAL_MS / 1000.0, before]
     monkeypatch.undo()
     assert ds.attrs["precompile"] == 0 and ds.attrs["compile_s"] > 0
     for v in dm.data_vars:
@@ -341,6 +350,7 @@ def test_the_switch_interval_is_set_for_the_sweep_and_restored():
     assert sys.getswitchinterval() == before
 
 
+@pytest.mark.slow
 def test_a_parameter_axis_changes_outcomes_per_case_in_one_batch(multi):
     sw, dm = multi
     a = dm.sel(**{"controller.kappa": 190.0})
@@ -351,6 +361,7 @@ def test_a_parameter_axis_changes_outcomes_per_case_in_one_batch(multi):
     assert {r["controller.kappa"] for r in rows} == {190.0, 120.0}
 
 
+@pytest.mark.slow
 def test_a_failure_after_the_rollout_loses_no_simulation(smoke, tmp_path, monkeypatch):
     """The finished batch is checkpointed before the results are written: if writing fails (here: a
     disk error), --resume writes them without stepping a single case again."""
@@ -392,6 +403,7 @@ def full_4s(tmp_path_factory):
     return sweep.run(sweep.load(d / "s.toml"), d / "run", progress_bar=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("after", [0.0, 0.2])
 def test_early_acceptance_ends_only_cases_that_survive_the_horizon(tmp_path, full_4s, after):
     """``engine.accept_on_orbit``: the reference is the steady gait's state ``after_contact_s`` after its
@@ -420,7 +432,7 @@ def test_early_acceptance_ends_only_cases_that_survive_the_horizon(tmp_path, ful
 def test_orbit_distance_is_the_scaled_distance_to_the_orbit_polyline():
     """outcome.orbit_distance: the largest scaled error for three copies of one state; along the polyline
     through three states a step apart (a sub-step time shift) no error at all; phases wrapped."""
-    from mjx_walker.outcome import orbit_distance
+    from mjx_walker.model.outcome import orbit_distance
 
     nq = 9
     scale = np.array([0.01, 0.1, 0.01])

@@ -26,8 +26,13 @@ import pytest
 from hypothesis import HealthCheck, event, given, note, settings
 from hypothesis import strategies as st
 
-from mjx_walker import body, calibrate, cli, config, schema, sweep
-from mjx_walker.config import ConfigError
+from mjx_walker.model import body
+from mjx_walker.experiments import calibrate
+from mjx_walker import cli
+from mjx_walker.config import walker_config as config
+from mjx_walker.config import schema
+from mjx_walker.experiments import sweep
+from mjx_walker.config.walker_config import ConfigError
 
 settings.register_profile("mjx-walker", derandomize=True, database=None, deadline=None, max_examples=150,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,

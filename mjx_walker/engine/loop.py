@@ -1,0 +1,378 @@
+"""The batched engine: every command's rollouts (walk, modes, ablate, calibrate, sweep, response, bench).
+
+Cases are pytrees with a leading case axis: parameters :class:`~mjx_walker.state.WalkerParams` and
+states :class:`~mjx_walker.state.State`. :func:`rollout` advances them as a host loop over jitted
+chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap(step)`` inside a
+``lax.fori_loop`` (or a ``lax.scan`` when samples are recorded). Between chunks it can
+
+- stop: every case has ended (a latched outcome or its own ``stop_step``); ended cases are frozen;
+- record: a :class:`Recorder` says what to sample every ``every`` steps (``None``: nothing, the sweeps'
+  summaries live in the state's tally);
+- snapshot: keep each case's state at its latest right heel contact (the steady state later runs
+  start from), or with ``snapshot=(0, k, ...)`` one state per lag: the latest state k steps after a
+  right heel contact (the reference the early acceptance compares a pushed case with);
+- compact (``compact=True``): gather the cases still running into a smaller batch (sizes halve, so at
+  most log2(B) shapes are compiled) so ended cases cost nothing further;
+- checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
+  SIGTERM; ``rollout(..., checkpoint=path, resume=True)`` continues from it and ends with the same arrays as an
+  uninterrupted run (same chunks, same batch shapes, same lanes);
+- report progress (:mod:`mjx_walker.progress`).
+
+The case axis is sharded over all local devices with ``jax.sharding`` (one device: no sharding);
+batches are padded to a multiple of the device count. On CPU, a program that still calls LAPACK
+(``sim.jacobian = "dense"``) is run in blocks of at most :data:`CPU_SAFE_BLOCK` cases: jaxlib 0.10's
+batched LAPACK kernels block the XLA intra-op thread pool they run on and deadlock large batches
+(docs/performance.md, "The CPU hang").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import signal
+import time
+import types
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_walker.engine import checkpoint as ckpt_mod
+from mjx_walker.engine.checkpoint import RolloutInterrupted  # noqa: F401 (part of the engine's API)
+from mjx_walker.engine.chunk import Recorder, snapshot_lags, chunking
+from mjx_walker.engine.devices import CPU_SAFE_BLOCK, Devices, pad_to, plan, take
+from mjx_walker.engine.programs import Programs, ahead_args, has_lapack
+from mjx_walker.model import walker
+from mjx_walker.model.state import State, WalkerParams, done
+
+
+@dataclasses.dataclass
+class RolloutResult:
+    """Host (numpy) results of :func:`rollout`, in the input's case order.
+
+    Attributes:
+      state: final :class:`State` (case axis first); snapshot: state at each case's latest right heel
+        contact (or None); records: dict of arrays (case, sample, ...) or None; info: timings and counts
+        (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``steps_computed`` (case-steps the device
+        stepped, padding and frozen cases included), ``steps_decided`` (case-steps the cases needed),
+        ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``).
+    """
+
+    state: Any
+    snapshot: Any
+    records: dict | None
+    info: dict
+
+
+def _ended(host_p: WalkerParams, cur_idx: np.ndarray, bs: State) -> tuple[np.ndarray, np.ndarray]:
+    """``(ended, step)`` of the current bucket, on the host: :func:`~mjx_walker.state.done` from its
+    three fields fetched and the stop steps already there (on the device, as eager ops, each new bucket
+    shape compiled three small programs first: about 0.13 s per bucket), and the step fetched with them."""
+    o, st, acc = (np.asarray(x) for x in jax.device_get((bs.outcome, bs.step, bs.accepted)))
+    ended = done(types.SimpleNamespace(stop_step=np.asarray(host_p.stop_step)[cur_idx]),
+                 types.SimpleNamespace(outcome=o, step=st, accepted=acc))
+    return np.asarray(ended), st
+
+
+class _HostBatch:
+    """The whole batch lives on the host; only the current bucket (the cases still running, ``cur_idx``,
+    of which the first ``n_valid`` are real cases and the rest filler copies) is on the device.
+    Compaction and checkpoints are numpy gathers and scatters (no device-side recompiles)."""
+
+    def __init__(self, p, s, lags: tuple, B: int, Bp: int, devices: Devices, info: dict):
+        self.p = jax.tree_util.tree_map(np.asarray, jax.device_get(p))
+        self.s = jax.tree_util.tree_map(lambda x: np.array(x, copy=True), jax.device_get(s))
+        if Bp != B:  # pad with copies of the last case (their results are dropped)
+            pad = np.concatenate([np.arange(B), np.full(Bp - B, B - 1)])
+            self.p, self.s = take(self.p, pad), take(self.s, pad)
+        self.snap = tuple(jax.tree_util.tree_map(lambda x: np.array(x, copy=True), self.s) for _ in lags) or None
+        self.cur_idx = np.arange(Bp)
+        self.n_valid = Bp
+        self.dev = devices
+        self.info = info
+
+    def upload(self):
+        """The current bucket's ``(p, s, snapshot)`` on the devices."""
+        t0 = time.perf_counter()
+        idx, put = self.cur_idx, self.dev.put
+        out = (put(take(self.p, idx)), put(take(self.s, idx)),
+               put(take(self.snap, idx)) if self.snap is not None else None)
+        self.info["transfer_s"] += time.perf_counter() - t0
+        return out
+
+    def scatter_back(self, bs, bsn) -> None:
+        """Write the current bucket's states (and snapshots) back into the whole batch."""
+        t0 = time.perf_counter()
+        valid = self.cur_idx[:self.n_valid]
+        for full, part in ((self.s, bs), (self.snap, bsn)):
+            if full is None:
+                continue
+            for f, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(jax.device_get(part))):
+                f[valid] = np.asarray(b)[:self.n_valid]
+        self.info["transfer_s"] += time.perf_counter() - t0
+
+    def compact(self, ended: np.ndarray, target: int) -> None:
+        """Make the current bucket the cases still running, filled up to ``target`` rows."""
+        rows = self.cur_idx[:self.n_valid]
+        active = rows[~ended[:self.n_valid]]
+        filler = rows[ended[:self.n_valid]][:1]
+        if filler.size == 0:  # nothing ended among the real rows: any row fills (dropped)
+            filler = self.cur_idx[:1]
+        self.cur_idx = np.concatenate([active, np.repeat(filler, target - len(active))])
+        self.n_valid = len(active)
+
+    def save(self, path: Path, fingerprint: str, k: int) -> None:
+        ckpt_mod.save(path, fingerprint, self.s, self.snap, self.cur_idx, self.n_valid, k)
+
+    def restore(self, saved: dict) -> int:
+        """Continue from a loaded checkpoint; returns the chunk it was saved after."""
+        self.s, self.snap = saved["state"], saved["snapshot"]
+        self.cur_idx, self.n_valid = saved["cur_idx"], saved["n_valid"]
+        return saved["chunk"]
+
+
+class _Stepper:
+    """Runs one chunk of a bucket: its compiled program (once per bucket size), and on CPU, where the
+    program calls LAPACK, in blocks of at most :data:`CPU_SAFE_BLOCK` cases (jaxlib 0.10's batched LAPACK
+    kernels deadlock the intra-op thread pool on large batches)."""
+
+    def __init__(self, programs: Programs, dev: Devices, max_block: int | None, info: dict):
+        self.programs, self.dev, self.max_block, self.info = programs, dev, max_block, info
+        self.compiled: dict[int, tuple] = {}
+
+    def _get(self, pb, sb, snb, foreseen: bool = True):
+        n = int(np.shape(sb.step)[0])
+        if n not in self.compiled:
+            t0 = time.perf_counter()
+            fn, lowered = self.programs.get((pb, sb, snb), foreseen)
+            self.info["compile_s"] += time.perf_counter() - t0
+            self.compiled[n] = (fn, self.dev.cpu and has_lapack(lowered))
+        return self.compiled[n]
+
+    def __call__(self, pb, sb, snb):
+        n = int(np.shape(sb.step)[0])
+        block = self.max_block
+        if block is None and self.dev.cpu and n > CPU_SAFE_BLOCK:
+            # Lower once at full size only to learn whether LAPACK is in the program.
+            fn, lapack = self._get(pb, sb, snb)
+            if not lapack:
+                return fn(pb, sb, snb)
+            block = CPU_SAFE_BLOCK
+        if block is None or n <= block:
+            return self._get(pb, sb, snb)[0](pb, sb, snb)
+        block = pad_to(block, self.dev.n)
+        self.info["blocks"] = max(self.info["blocks"], int(math.ceil(n / block)))
+        outs = []
+        put = self.dev.put
+        for a in range(0, n, block):
+            idx = np.arange(a, a + block).clip(max=n - 1)
+            bp_, bs_ = put(take(pb, idx)), put(take(sb, idx))
+            bsn_ = put(take(snb, idx)) if snb is not None else None
+            outs.append(self._get(bp_, bs_, bsn_, foreseen=False)[0](bp_, bs_, bsn_))
+        keep = lambda parts: jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n], *parts)
+        return keep([o[0] for o in outs]), (keep([o[1] for o in outs]) if snb is not None else None), \
+            (keep([o[2] for o in outs]) if outs[0][2] is not None else None)
+
+
+class _SigtermAsInterrupt:
+    """While checkpointing, a kill (SIGTERM) is handled like Ctrl-C: save, then stop."""
+
+    def __init__(self, active: bool):
+        self.active, self.old = active, None
+
+    def __enter__(self):
+        if self.active:
+            def _term(signum, frame):
+                raise KeyboardInterrupt
+            try:
+                self.old = signal.signal(signal.SIGTERM, _term)
+            except ValueError:  # not the main thread
+                self.old = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+
+
+def _programs_for(w, programs: Programs | None, setup: tuple) -> tuple[Programs, bool]:
+    """The rollout's programs, and whether it owns them (then it closes them at its end)."""
+    if programs is None:
+        return Programs(w, *setup), True
+    if programs.setup != setup or programs.w is not w:
+        raise ValueError(f"programs were made for another walker or for (chunk_steps, recorder, lags, unroll) = "
+                         f"{programs.setup}, not {setup}")
+    return programs, False
+
+
+def _new_info(devices: Devices, k0: int, t_wall: float) -> dict:
+    return {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
+            "devices": [str(d) for d in devices.devices], "blocks": 1, "resumed_at_chunk": k0,
+            "transfer_s": 0.0, "chunk_run_s": [], "active_per_chunk": [], "start_t": t_wall, "chunk_end_t": []}
+
+
+def _note_chunk(info: dict, run_s: float, n: int, chunk_steps: int) -> None:
+    """Account a finished chunk of ``n`` cases that stepped ``run_s`` s (its compile timed apart)."""
+    info["run_s"] += run_s
+    info["chunk_run_s"].append(round(run_s, 4))
+    info["chunk_end_t"].append(time.perf_counter())  # (perf_counter s: a sweep's timeline)
+    info["chunks"] += 1
+    info["steps_computed"] += n * chunk_steps
+    info["batch_sizes"].append(n)
+
+
+def _progress_info(B, hb: _HostBatch, ended, run, step_now, start_step, need, w, k, n_chunks, n_now) -> dict:
+    """What the progress callback gets after a chunk: cases, ended, case-steps done of the total."""
+    valid = hb.cur_idx[:hb.n_valid]
+    work = need.copy()  # an ended case's work is done
+    steps_now = step_now.astype(np.int64)[:hb.n_valid][run]
+    work[valid[run]] = np.minimum(steps_now - start_step[valid[run]], need[valid[run]])
+    return {"cases": B, "ended": int(B - run.sum()), "steps_done": int(work[:B].sum()),
+            "steps_total": int(need[:B].sum()), "dt": w.dt, "chunk": k, "chunks": n_chunks, "batch": n_now}
+
+
+def _finish(hb: _HostBatch, B: int, snapshot, recorder, records: list, info: dict) -> RolloutResult:
+    state = take(hb.s, np.arange(B))
+    snap = take(hb.snap, np.arange(B)) if hb.snap is not None else None
+    if snap is not None and not isinstance(snapshot, tuple):  # snapshot=True: the one state itself
+        snap = snap[0]
+    recs = None
+    if records:
+        n_rec = B if recorder.cases is None else len(recorder.cases)
+        recs = {k_: np.concatenate([np.asarray(r[k_]) for r in records], axis=1)[:n_rec] for k_ in records[0]}
+    return RolloutResult(state=state, snapshot=snap, records=recs, info=info)
+
+
+def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int | None = None,
+            recorder: Recorder | None = None, snapshot=False, compact: bool = False,
+            progress=None, checkpoint: str | Path | None = None, checkpoint_s: float = 30.0,
+            resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
+            stop_when_done: bool = True, interrupt_after_chunks: int | None = None,
+            min_bucket: int | None = None, unroll: int = 1, precompile: bool = False,
+            programs: Programs | None = None) -> RolloutResult:
+    """Advance a batch of cases by up to ``steps`` steps (see module docstring).
+
+    Args:
+      w: the compiled walker every case shares; p, s: batched parameters and states (case axis first).
+      steps: steps to run at most (rounded up to whole chunks; cases stop at their own ``stop_step``).
+      chunk_steps: steps per jitted call (None: about 1 s of simulated time, dividing ``steps`` into whole
+        chunks of whole record intervals; see :func:`chunking`).
+      recorder: what to sample (None: nothing); snapshot: keep the latest right-heel-contact state
+        (True), or a tuple of states, the latest ``lag`` steps after one, per lag (a tuple of ints).
+      compact: shrink the batch to the cases still running between chunks (not with a recorder).
+      progress: ``callable(info_dict)`` after every chunk (see :class:`mjx_walker.engine.progress.Bar`).
+      checkpoint: file to save the batch to (and to resume from with ``resume``); ``fingerprint``
+        must match on resume (it names the inputs that produced the saved batch).
+      max_block: at most this many cases per call (None: all; on CPU with LAPACK calls: 256).
+      devices: devices to shard the case axis over (default: all local devices).
+      min_bucket: compaction never shrinks the batch below this many cases (None or 0: ``MIN_BUCKET``).
+      unroll: steps per iteration of the device loop (``lax.fori_loop(unroll=...)``).
+      precompile: compile the program of every batch size the rollout can reach (with ``compact``, every
+        bucket) at the start, side by side in threads, so the smaller buckets compile while the first
+        runs (``info["compile_s"]`` is then the wall time spent waiting for compiles,
+        ``info["compile_work_s"]`` the compiles' own sum).
+      programs: a :class:`Programs` of this rollout's setup, possibly compiling ahead already (e.g.
+        started before the steady states were run); None: a fresh one.
+      interrupt_after_chunks: for tests, raise KeyboardInterrupt after this many chunks.
+    Returns:
+      :class:`RolloutResult`.
+    """
+    if recorder is not None and (compact or checkpoint is not None):
+        raise ValueError("recorded rollouts are neither compacted nor checkpointed")
+    t_wall = time.perf_counter()
+    if chunk_steps is None:
+        chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
+    B = int(np.shape(s.step)[0])
+    pl = plan(B, devices, min_bucket)
+    lags = snapshot_lags(snapshot)
+    info = _new_info(pl.devices, 0, t_wall)
+    hb = _HostBatch(p, s, lags, B, pl.Bp, pl.devices, info)
+    n_chunks = int(math.ceil(steps / chunk_steps))
+    start_step = np.asarray(hb.s.step).astype(np.int64)
+    stop_step = np.minimum(np.asarray(hb.p.stop_step).astype(np.int64), start_step + n_chunks * chunk_steps)
+    need = np.maximum(stop_step - start_step, 0)
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    k = k0 = 0
+    if resume and ckpt is not None and ckpt.is_file():
+        k = k0 = info["resumed_at_chunk"] = hb.restore(ckpt_mod.load(ckpt, fingerprint, hb.s, hb.snap))
+    programs, own_programs = _programs_for(w, programs, (chunk_steps, recorder, lags, unroll))
+    misses0 = programs.misses
+    stepper = _Stepper(programs, pl.devices, max_block, info)
+    if precompile:  # every bucket this rollout can reach (the current one first), compiled side by side
+        reach = [sz for sz in pl.sizes if sz <= len(hb.cur_idx)] if compact else [len(hb.cur_idx)]
+        programs.ahead(ahead_args(hb.p, hb.s, hb.snap, reach, pl.devices, max_block))
+    bp, bs, bsn = hb.upload()
+    records = []
+    last_ckpt = time.perf_counter()
+    try:
+        with _SigtermAsInterrupt(ckpt is not None):
+            while k < n_chunks:
+                t0, c0 = time.perf_counter(), info["compile_s"]
+                bs, bsn, rec = stepper(bp, bs, bsn)
+                bs, bsn = pl.devices.fix(bs), pl.devices.fix(bsn)
+                ended, step_now = _ended(hb.p, hb.cur_idx, bs)  # waits for the chunk
+                n_now = int(np.shape(bs.step)[0])
+                k += 1
+                _note_chunk(info, time.perf_counter() - t0 - (info["compile_s"] - c0), n_now, chunk_steps)
+                if rec is not None and k * chunk_steps + int(start_step[0]) > recorder.from_step:
+                    records.append(jax.device_get(take(rec, np.asarray(recorder.cases))
+                                                  if recorder.cases is not None else rec))
+                n_active = int(np.sum(~ended[:hb.n_valid]))
+                run = ~ended[:hb.n_valid] & (hb.cur_idx[:hb.n_valid] < B)  # running real cases (not padding)
+                info["active_per_chunk"].append(int(run.sum()))
+                if progress is not None:
+                    progress(_progress_info(B, hb, ended, run, step_now, start_step, need, w, k, n_chunks, n_now))
+                if interrupt_after_chunks is not None and k - k0 >= interrupt_after_chunks and k < n_chunks:
+                    raise KeyboardInterrupt
+                if stop_when_done and n_active == 0:
+                    break
+                target = min(sz for sz in pl.sizes if sz >= max(n_active, 1))
+                if compact and n_active <= n_now // 2 and target < n_now:
+                    hb.scatter_back(bs, bsn)
+                    hb.compact(ended, target)
+                    bp, bs, bsn = hb.upload()
+                if ckpt is not None and time.perf_counter() - last_ckpt >= checkpoint_s and k < n_chunks:
+                    hb.scatter_back(bs, bsn)
+                    hb.save(ckpt, fingerprint, k)
+                    last_ckpt = time.perf_counter()
+    except KeyboardInterrupt:
+        if ckpt is None:
+            raise
+        # The chunk in flight when the interrupt came is lost; the last finished chunk is in bs.
+        hb.scatter_back(bs, bsn)
+        hb.save(ckpt, fingerprint, k)
+        raise ckpt_mod.interrupt_error(ckpt, k, n_chunks) from None
+    finally:
+        if own_programs:  # a compile still running is of a bucket not reached: let it finish unwaited
+            programs.close(wait=False)
+    hb.scatter_back(bs, bsn)
+    if ckpt is not None:  # the finished batch too: whatever fails after the rollout, --resume re-simulates nothing
+        hb.save(ckpt, fingerprint, n_chunks)
+    info["wall_s"] = time.perf_counter() - t_wall
+    info["compile_work_s"] = programs.compile_s  # every program's own compile (overlapped or not)
+    info["precompile_misses"] = programs.misses - misses0
+    info["steps_decided"] = int(need[:B].sum())
+    return _finish(hb, B, snapshot, recorder, records, info)
+
+
+def peak_device_bytes():
+    """Peak memory in use on the first device so far in this process (bytes; None where the backend
+    keeps no statistics, e.g. CPU)."""
+    try:
+        return (jax.local_devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
+    except Exception:  # pragma: no cover - a backend without memory statistics
+        return None
+
+
+def batch(trees: list) -> Any:
+    """Stack single-case pytrees into one batch (host numpy)."""
+    return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
+
+
+def init_batch(w: walker.Walker, p: WalkerParams) -> State:
+    """Initial states of a batch of cases (jitted, vmapped ``walker.init_state``)."""
+    return jax.device_get(jax.jit(jax.vmap(lambda q: walker.init_state(w, q)))(p))
+
+

@@ -1,0 +1,212 @@
+"""Steady states per reset mode (paper Sec. 4.2: "after the walking model achieved steady walking").
+
+For every walker variant and reset mode, in one batched rollout: walk ``settle_s`` without reset,
+switch the mode on (phi_hat = phi), walk ``after_switch_s`` more, and keep the state at the last
+right heel contact. The cycle of that mode's own steady gait (the mean of the last ``strides``
+right-HC-to-HC durations) defines "% of the gait cycle" for the pushes. A steady state counts as
+converged when the largest change between consecutive strides among those last ones is at most
+``tolerance_pct`` of the cycle and the walker is still walking; the stride durations since the switch
+are kept, so anyone can see the cycle stop changing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import numpy as np
+
+from mjx_walker.analysis import gait as analysis
+from mjx_walker import engine
+from mjx_walker.model import walker
+from mjx_walker.config.walker_config import ConfigError, WalkerConfig, steps_of
+from mjx_walker.config.schema import flag, integer, number
+from mjx_walker.model.state import Outcome
+
+MAX_STRIDES = 200
+"""Stride durations kept per steady case (a 200 s run at 1 s per stride)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SteadySpec:
+    """The ``[steady]`` table of a sweep file."""
+
+    settle_s: float = number(0, 600, "s", "walked without reset before the mode is switched on", default=10.0)
+    after_switch_s: float = number(0, 600, "s", "walked with the mode on before the steady state is taken",
+                                   lo_open=True, default=20.0)
+    strides: int = integer(2, 100, "", "last strides whose mean duration is the cycle", default=5)
+    tolerance_pct: float = number(0, 100, "%", "largest stride-to-stride change among them for 'converged'",
+                                  lo_open=True, default=0.5)
+    delays_at_switch: bool = flag("neural delays and activation dynamics (if any) are switched on with the "
+                                  "reset mode, not from the start", default=True)
+
+
+@dataclasses.dataclass
+class Steady:
+    """Steady states of ``n`` (variant, mode) cases (host arrays, case axis first).
+
+    Attributes:
+      state: the State at the last right heel contact (step = its absolute step).
+      orbit_state: three States, ``orbit_lag`` - 1, ``orbit_lag`` and + 1 steps after the latest right
+        heel contact (the reference of early acceptance; three times ``state`` for lag 0).
+      cycle_s: (n,) mean right-HC-to-HC duration of the last ``strides`` strides (s).
+      change_pct: (n,) largest change between consecutive strides among them (% of cycle_s).
+      strides_s: (n, MAX_STRIDES) stride durations since the switch, in order (NaN padded).
+      converged: (n,) bool; walking: (n,) bool still walking at the end; outcome: (n,) codes.
+      hc_step: (n,) int step of the heel contact the state was taken at.
+    """
+
+    state: object
+    cycle_s: np.ndarray
+    change_pct: np.ndarray
+    strides_s: np.ndarray
+    converged: np.ndarray
+    walking: np.ndarray
+    outcome: np.ndarray
+    hc_step: np.ndarray
+    wall_s: float
+    info: dict
+    orbit_state: object = None
+    orbit_lag: int = 0
+
+
+def _hc_sample(w, p, s):
+    return dict(step=s.step, n_hc=s.n_hc[0], last_hc=s.last_hc[0], outcome=s.outcome)
+
+
+def _steps(spec: SteadySpec, dt: float) -> tuple[int, int, int]:
+    """(settle, total, every): steps walked without reset, steps in all, and the record interval (about
+    5 ms, dividing ``total``)."""
+    settle = steps_of("steady.settle_s", spec.settle_s, dt)
+    total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
+    every = max(1, int(round(0.005 / dt)))
+    while total % every:
+        every -= 1
+    return settle, total, every
+
+
+def start(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec):
+    """``(p, s)``: the steady-state rollout's batch, every (config, mode) pair config-major (host
+    arrays): parameters with the mode switched on after ``settle_s`` and the end after
+    ``after_switch_s`` more, and the initial states (``walker.init_state``). Computed once per sweep:
+    :func:`template` takes the states' shapes, :func:`run` starts from it."""
+    settle, total, _ = _steps(spec, w.dt)
+    plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * w.dt, stop_s=total * w.dt, xp=np)
+             for c in cfgs for m in modes]
+    if spec.delays_at_switch:
+        plist = [q.replace(delay_start=np.int32(settle)) for q in plist]
+    p = engine.batch(plist)
+    return p, engine.init_batch(w, p)
+
+
+def template(states, orbit_lag: int = 0) -> Steady:
+    """A :class:`Steady` of the right shapes and dtypes but no simulation (zero states at step 0, no
+    measured cycle), shaped as ``states`` (:func:`start`'s initial states, or resumed steady states):
+    what the sweep builds its batch from to compile the rollout before the steady states exist
+    (``engine.precompile``). Its values mean nothing."""
+    s = jax.tree_util.tree_map(lambda a: np.zeros(np.shape(a), np.asarray(a).dtype), states)
+    n = int(np.shape(s.step)[0])
+    nan = np.full(n, np.nan)
+    return Steady(state=s, cycle_s=nan, change_pct=nan, strides_s=np.full((n, MAX_STRIDES), np.nan),
+                  converged=np.zeros(n, bool), walking=np.zeros(n, bool), outcome=np.zeros(n, np.int32),
+                  hc_step=np.zeros(n, np.int64), wall_s=0.0, info={}, orbit_state=(s,) * 3, orbit_lag=int(orbit_lag))
+
+
+def _setup(w: walker.Walker, spec: SteadySpec, orbit_lag: int) -> dict:
+    """The steady-state rollout's own arguments: its steps, chunk, recorder and snapshot lags."""
+    _, total, every = _steps(spec, w.dt)
+    chunk = engine.chunking(total, int(round(1.0 / w.dt)), every)[0]
+    return dict(steps=total, chunk_steps=chunk, recorder=engine.Recorder(every, _hc_sample),
+                snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()))
+
+
+def nominal_cycle_s(cfgs: list[WalkerConfig]) -> float:
+    """The longest nominal gait cycle (2 pi / omega, s) among the configs."""
+    return max(2 * math.pi / c.cpg.omega_rad_s for c in cfgs)
+
+
+def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,
+                  unroll: int = 1) -> engine.Programs:
+    """The steady-state rollout's program for :func:`start`'s ``batch``, compiling in a thread: pass it
+    to :func:`run` as ``programs``. It is lowered now, on this thread (a sweep lowers its own programs
+    only after it, so that their tracing does not slow the steady states' start)."""
+    kw = _setup(w, spec, orbit_lag)
+    programs = engine.Programs(w, kw["chunk_steps"], kw["recorder"], kw["snapshot"], unroll)
+    engine.compile_ahead(programs, *batch, kw["snapshot"])
+    return programs
+
+
+def _strides(rec: dict, settle: int, dt: float, n_last: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per case: the stride durations after the switch (``(n, MAX_STRIDES)``, NaN padded), the mean of
+    the last ``n_last`` (the cycle, s) and their largest consecutive change (% of the cycle)."""
+    n = rec["n_hc"].shape[0]
+    strides = np.full((n, MAX_STRIDES), np.nan)
+    cycle = np.full(n, np.nan)
+    change = np.full(n, np.nan)
+    for i in range(n):
+        hc = analysis.event_steps(rec["n_hc"][i], rec["last_hc"][i])
+        hc = hc[hc >= settle]  # heel contacts after the switch
+        T = np.diff(hc) * dt
+        strides[i, :min(T.size, MAX_STRIDES)] = T[:MAX_STRIDES]
+        if T.size >= n_last:
+            tail_T = T[-n_last:]
+            cycle[i] = tail_T.mean()
+            change[i] = 100 * np.max(np.abs(np.diff(tail_T))) / tail_T.mean()
+    return strides, cycle, change
+
+
+def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
+        progress=None, orbit_lag: int = 0, unroll: int = 1, batch=None,
+        programs: engine.Programs | None = None) -> Steady:
+    """Steady states of every (config, mode) pair, config-major, in one batched rollout (``unroll``: see
+    :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag`` steps after the latest right heel
+    contact. ``batch``: :func:`start`'s, if already computed; ``programs``: :func:`compile_ahead`'s."""
+    dt = w.dt
+    settle = _steps(spec, dt)[0]
+    p, s = batch if batch is not None else start(w, cfgs, modes, spec)
+    kw = _setup(w, spec, orbit_lag)
+    res = engine.rollout(w, p, s, kw["steps"], chunk_steps=kw["chunk_steps"], recorder=kw["recorder"],
+                         unroll=unroll, snapshot=kw["snapshot"], progress=progress, programs=programs)
+    outcome = np.asarray(res.state.outcome)
+    walking = outcome == Outcome.WALKING
+    snap, *orbit = res.snapshot
+    orbit = tuple(orbit) if orbit_lag else (snap,) * 3
+    # Each reference is the latest of its lag: if the run ended between them, the last comes from the
+    # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
+    first_ref = np.min([np.asarray(o.step) for o in (snap, *orbit)], axis=0)
+    strides, cycle, change = _strides(res.records, settle, dt, spec.strides)
+    converged = walking & np.isfinite(change) & (change <= spec.tolerance_pct)
+    hc_step = np.asarray(snap.last_hc)[:, 0]
+    if np.any(walking & (np.asarray(snap.step) < settle)):
+        raise ConfigError("steady: no right heel contact after the switch in some case; lengthen "
+                          "steady.after_switch_s")
+    if np.any(walking & (first_ref < settle)):
+        raise ConfigError(f"steady: no state {orbit_lag * dt:g} s after a right heel contact since the switch in "
+                          "some case; lengthen steady.after_switch_s or shorten acceptance.after_contact_s")
+    return Steady(state=snap, cycle_s=cycle, change_pct=change, strides_s=strides, converged=converged,
+                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=res.info["wall_s"], info=res.info,
+                  orbit_state=orbit, orbit_lag=int(orbit_lag))
+
+
+def why_not_converged(steady: Steady, spec: SteadySpec) -> list:
+    """Per case, why its steady state did not converge (None where it did): it fell or went unstable,
+    its walk after the switch held fewer than ``spec.strides`` strides (the walk is too short for its
+    cycle), or its last strides still differ by more than ``spec.tolerance_pct``."""
+    out = []
+    for conv, walking, change in zip(steady.converged, steady.walking, steady.change_pct):
+        if conv:
+            out.append(None)
+        elif not walking:
+            out.append("it did not keep walking")
+        elif not np.isfinite(change):
+            out.append(f"fewer than {spec.strides} strides after the switch: lengthen steady.after_switch_s")
+        else:
+            out.append(f"its last {spec.strides} strides differ by {change:.2f} % > {spec.tolerance_pct:g} %")
+    return out
+
+
+def take(steady: Steady, idx) -> object:
+    """The steady states of cases ``idx`` (host arrays), tallies started afresh."""
+    s = jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], steady.state)
+    return walker.restart(s)  # element-wise, on the host arrays (no device round trip)

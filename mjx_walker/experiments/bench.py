@@ -1,0 +1,242 @@
+"""``mjx-walker bench``: throughput of the batched engine beside what users would run instead.
+
+Rows (printed as one table and written as JSON, ``benchmarks/results/<date>-<device>.json``):
+
+- ``mjx`` (this process's default device): raw throughput, ``batch`` cases of the default walker
+  walking ``--seconds`` each, no early stop; compile and run timed apart; peak device memory;
+- ``mjx-sweep`` (``--sweep fig5``): a whole sweep end to end (steady states, cases, compaction):
+  ``cases``, ``fig5_wall_s`` (wall time without compile), compile, peak memory, and the effective
+  throughput users feel: case-seconds decided per wall second;
+- ``mjx-cpu`` (``--cpu-devices 1 2 4 ...``): MJX on this host's CPU with the case axis sharded over
+  that many forced host devices (one subprocess each);
+- ``mujoco-c`` (``--mujoco-c N``): the same model and controller stepped by MuJoCo C with the
+  controller in numpy (:mod:`mjx_walker.baseline`), one process per core, on the same host in the
+  same run; with ``--sweep`` also the outcome agreement of a sample of the sweep's cases.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mjx_walker import __version__
+from mjx_walker.config import walker_config as config_mod
+from mjx_walker import engine
+from mjx_walker.model import walker
+from mjx_walker.config.walker_config import ConfigError
+
+
+def _device_name() -> str:
+    d = jax.devices()[0]
+    return getattr(d, "device_kind", str(d)) if d.platform != "cpu" else f"cpu-{os.cpu_count()}core"
+
+
+_peak_bytes = engine.peak_device_bytes
+
+
+def raw_row(cfg, batch: int, seconds: float, unroll: int = 1) -> dict:
+    """Raw throughput: ``batch`` walkers for ``seconds`` each (every case stepped to the end)."""
+    w = walker.make_walker(cfg)
+    dt = w.dt
+    steps = int(round(seconds / dt))
+    p1 = walker.params_from_config(cfg, xp=np)
+    p = engine.batch([p1] * batch)
+    p = p.replace(init_vx=p.init_vx + np.linspace(-0.05, 0.05, batch).astype(p.init_vx.dtype),
+                  stop_step=np.full(batch, steps, np.int32))
+    s = engine.init_batch(w, p)
+    chunk = min(steps, int(round(0.5 / dt)))
+    res = engine.rollout(w, p, s, steps, chunk_steps=chunk, stop_when_done=False, unroll=unroll)
+    info = res.info
+    n = batch * info["chunks"] * chunk
+    return {"engine": "mjx", "device": _device_name(), "dtype": str(np.dtype(walker.native_dtype())),
+            "batch": batch, "steps_per_s": n / info["run_s"], "sim_s_per_wall_s": n * dt / info["run_s"],
+            "compile_s": info["compile_s"], "run_s": info["run_s"], "steps": n, "dt_s": dt,
+            "case_s_decided_per_wall_s": n * dt / info["run_s"],  # raw: every case is stepped to the end
+            "peak_bytes": _peak_bytes(), "devices": len(info["devices"]), "jacobian": cfg.sim.jacobian,
+            "contact_damping": cfg.sim.contact_damping, "dynamics": cfg.sim.dynamics, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
+def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
+    """The ``mjx-sweep`` row: the loaded sweep ``sw`` (file ``name``, ``--sweep-set`` ``overrides``) run end to end."""
+    from mjx_walker.experiments import sweep
+
+    t0 = time.perf_counter()
+    ds = sweep.run(sw, out_dir, progress_bar=False, log=log)
+    wall = time.perf_counter() - t0
+    a = ds.attrs
+    compile_s = float(a["compile_s"])
+    steady_compile_s = float(a.get("steady_compile_s", float("nan")))  # NaN: steady states resumed from a file
+    prepare_compile_s = float(a.get("prepare_compile_s", 0.0))  # the steady states' first program lowered
+    row = {"engine": "mjx-sweep", "device": _device_name(), "dtype": a["dtype"], "sweep": name,
+           "batch": int(a["cases"]) + int(a["controls"]), "cases": int(a["cases"]),
+           "steps_per_s": float(a["steps_per_s"]), "fig5_wall_s": wall - compile_s, "wall_s": wall,
+           "compile_s": compile_s, "run_s": float(a["run_s"]), "steady_wall_s": float(a["steady_wall_s"]),
+           "steady_compile_s": steady_compile_s,
+           # the wall less every compile it measured (the rollout's and the steady states' waits, and the
+           # steady states' first program lowered before them, since version 0.4.4; fig5_wall_s: the rollout's only)
+           "wall_less_all_compile_s": wall - compile_s - steady_compile_s - prepare_compile_s,
+           "prepare_compile_s": prepare_compile_s,
+           "case_s_decided_per_wall_s": float(a["case_s_decided_per_wall_s"]), "steps_computed": int(a["steps_computed"]),
+           "batch_sizes": json.loads(a["batch_sizes"]), "peak_bytes": _peak_bytes(),
+           "peak_device_bytes": a.get("peak_device_bytes"), "sweep_set": list(overrides),
+           "dt_s": float(a["dt_s"]) if "dt_s" in a else None, "dynamics": sw.variants[0].sim.dynamics,
+           "contact_damping": sw.variants[0].sim.contact_damping,
+           # engine.precompile: compile_s is the wait for compiles, compile_work_s their own sum
+           "compile_work_s": float(a.get("compile_work_s", float("nan"))), "precompile": int(a.get("precompile", 0)),
+           "precompile_misses": int(a.get("precompile_misses", 0)), "unroll": int(sw.spec.engine.unroll),
+           "steady_precompile_misses": int(a.get("steady_precompile_misses", 0)),
+           **{k: float(a.get(k, float("nan"))) for k in ("prepare_s", "steady_call_s", "cases_s", "rollout_wall_s")},
+           "write_s": wall - float(a.get("wall_s", float("nan"))),  # results, boundaries, the plot
+           "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    return row
+
+
+def cpu_row(batch: int, seconds: float, devices: int) -> dict:
+    """MJX on CPU over ``devices`` forced host devices, measured in a fresh subprocess."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               XLA_FLAGS=f"--xla_force_host_platform_device_count={devices} " + os.environ.get("XLA_FLAGS", ""))
+    code = ("import json,sys,jax; jax.config.update('jax_enable_x64', True); from mjx_walker import bench, config; "
+            f"print('ROW', json.dumps(bench.raw_row(config.load_config(None), {batch}, {seconds})))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=3600)
+    m = re.search(r"^ROW (.*)$", out.stdout, re.M)
+    if out.returncode or not m:
+        raise RuntimeError(f"cpu row failed: {out.stderr[-2000:]}")
+    row = json.loads(m.group(1))
+    row.update(engine="mjx-cpu", cpu_devices=devices)
+    return row
+
+
+def _sample_cases(sw, out_dir: Path, n: int, rng: np.random.Generator):
+    """(cases, indices, mjx outcomes) of ``n`` grid cases of a finished sweep: half next to a limit."""
+    from mjx_walker.io import results
+    from mjx_walker.experiments import sweep
+
+    ds = results.open_results(out_dir)
+    st = results.load_steady(Path(out_dir) / "steady.npz", ds.attrs["fingerprint"])
+    cases = sweep.make_cases(sw, st)
+    oc = ds["outcome"].values.reshape(-1)
+    grid = np.asarray(oc).reshape(ds["outcome"].shape)
+    near = np.zeros_like(grid, bool)  # a neighbour along magnitude has another outcome
+    near[..., 1:] |= grid[..., 1:] != grid[..., :-1]
+    near[..., :-1] |= grid[..., 1:] != grid[..., :-1]
+    near = near.reshape(-1)
+    a = rng.choice(np.flatnonzero(near), size=min(n // 2, int(near.sum())), replace=False) if near.any() else []
+    b = rng.choice(np.flatnonzero(~near), size=min(n - len(a), int((~near).sum())), replace=False)
+    idx = np.concatenate([np.asarray(a, int), np.asarray(b, int)])
+    return cases, idx, oc[idx], near[idx]
+
+
+def mujoco_c_rows(sw, out_dir: Path | None, processes: int, seconds: float, rng) -> list[dict]:
+    """MuJoCo C throughput (one process per core) and, with a finished sweep, outcome agreement."""
+    from mjx_walker.experiments import baseline
+
+    cfg = sw.variants[0] if sw is not None else config_mod.load_config(None)
+    dt = cfg.sim.dt_s
+    rows = []
+    if sw is not None and out_dir is not None:
+        cases, idx, mjx_out, near = _sample_cases(sw, out_dir, 2 * processes, rng)
+        pairs = [(jax.tree_util.tree_map(lambda x: np.asarray(x)[i], cases.p),
+                  jax.tree_util.tree_map(lambda x: np.asarray(x)[i], cases.s)) for i in idx]
+        steps = int(cases.onset_steps.max()) + cases.horizon_steps
+        r = baseline.throughput(cfg, pairs, steps, processes)
+        c_out = np.asarray(r["outcomes"])
+        agree = c_out == mjx_out
+        rows.append({"engine": "mujoco-c", "device": f"cpu-{os.cpu_count()}core", "dtype": "float64",
+                     "batch": processes, "steps_per_s": r["steps_per_s"], "per_process_steps_per_s":
+                     r["per_process_steps_per_s"], "wall_s": r["wall_s"], "cases": len(idx),
+                     "outcome_agreement": float(agree.mean()), "disagree_near_limit": int((~agree & near).sum()),
+                     "disagree_far": int((~agree & ~near).sum()), "sample_near_limit": int(near.sum()),
+                     "sweep": sw.spec.title})
+    else:
+        w = walker.make_walker(cfg)
+        p = walker.params_from_config(cfg, xp=np)
+        s = jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
+        steps = int(round(seconds / dt))
+        r = baseline.throughput(cfg, [(p, s)] * processes, steps, processes)
+        rows.append({"engine": "mujoco-c", "device": f"cpu-{os.cpu_count()}core", "dtype": "float64",
+                     "batch": processes, "steps_per_s": r["steps_per_s"],
+                     "per_process_steps_per_s": r["per_process_steps_per_s"], "wall_s": r["wall_s"]})
+    return rows
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:,.3g}" if abs(v) < 1e4 else f"{v:,.0f}"
+    return str(v)
+
+
+def table(rows: list[dict]) -> str:
+    cols = ["engine", "dynamics", "device", "dtype", "dt_s", "batch", "steps_per_s", "case_s_decided_per_wall_s", "fig5_wall_s",
+            "compile_s", "peak_bytes", "outcome_agreement"]
+    lines = [" | ".join(cols), " | ".join("---" for _ in cols)]
+    for r in rows:
+        lines.append(" | ".join(_fmt(r.get(c)) for c in cols))
+    return "\n".join(lines)
+
+
+def main(args) -> list[dict]:
+    """The ``bench`` command (see the module docstring)."""
+    out = Path(args.out) if args.out else (Path("benchmarks") / "results" /
+                                          f"{datetime.date.today().isoformat()}-{re.sub(r'[^A-Za-z0-9]+', '-', _device_name()).strip('-')}.json")
+    from mjx_walker.config.outputs import check_file_target
+
+    check_file_target(out)
+    cfg = config_mod.load_config(None, dict(config_mod.parse_override(t) for t in getattr(args, "set", [])))
+    sweep_set = tuple(getattr(args, "sweep_set", None) or ())
+    if args.sweep:  # loaded (and so validated) before anything runs
+        from mjx_walker.experiments import sweep as sweep_mod
+
+        sw = sweep_mod.load(args.sweep, sweep_set)
+    else:
+        sw = None
+    nproc = os.cpu_count() if args.mujoco_c is None else args.mujoco_c
+    if nproc:
+        if cfg.sim.contact_damping == "implicit" or (sw is not None and sw.variants[0].sim.contact_damping == "implicit"):
+            raise ConfigError("--mujoco-c with sim.contact_damping = implicit: the MuJoCo C baseline steps the ground "
+                              "dampers explicitly (mj_step), so it is not the same integrator; pass --mujoco-c 0")
+    rows: list[dict] = []
+    meta = {"mjx_walker_version": __version__, "jax_version": jax.__version__, "host": platform.node(),
+            "cpu_count": os.cpu_count(), "date": datetime.datetime.now().isoformat(timespec="seconds")}
+    log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+
+    def save():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps([dict(r, **meta) for r in rows], indent=2, default=float) + "\n")
+
+    for b in (args.batches or ([1, 1024, 4096, 16384, 32768, 65536] if jax.default_backend() != "cpu" else [1, 16, 64])):
+        rows.append(raw_row(cfg, b, args.seconds, getattr(args, "unroll", 1)))
+        log(table(rows[-1:]))
+        save()
+    run_dir = None
+    if sw is not None:
+        run_dir = Path(args.sweep_out) if getattr(args, "sweep_out", None) else Path(tempfile.mkdtemp(prefix="bench-sweep-"))
+        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set))
+        log(table(rows[-1:]))
+        save()
+    for n in getattr(args, "cpu_devices", None) or []:
+        rows.append(cpu_row(getattr(args, "cpu_batch", 256), args.seconds, n))
+        log(table(rows[-1:]))
+        save()
+    if nproc:
+        rows.extend(mujoco_c_rows(sw, run_dir, nproc, args.seconds, np.random.default_rng(0)))
+        save()
+    mjx_best = max((r["steps_per_s"] for r in rows if r["engine"] == "mjx"), default=None)
+    c_rows = [r for r in rows if r["engine"] == "mujoco-c"]
+    if mjx_best and c_rows:
+        print(f"MJX best raw / MuJoCo C ({c_rows[0]['batch']} processes): {mjx_best / c_rows[0]['steps_per_s']:.0f}x")
+    print(table(rows))
+    print(f"wrote {out}")
+    return rows
