@@ -139,6 +139,9 @@ def _add_calibration(sub) -> None:
     k.add_argument("--out", default=None, help="write the results as JSON here")
     k.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="walker config override for every config (e.g. ground.mu=0.8)")
+    k.add_argument("--grf-x-bars", action="store_true",
+                   help="count the horizontal-GRF bars (Winter's braking and propulsion) toward 'accepted'; "
+                        "without it they are reported beside it")
     _add_precision(k)
 
     b = sub.add_parser("ablate", help="revert each calibrated value to the base config's and measure time to fall")
@@ -327,9 +330,11 @@ def _response(args) -> int:
 def _modes(args) -> int:
     from mjx_walker.experiments.calibrate import check_modes
 
-    res = check_modes(args.configs, args.seconds, args.settle, args.out, overrides=_overrides(args.set))
+    res = check_modes(args.configs, args.seconds, args.settle, args.out, overrides=_overrides(args.set),
+                      count_grf_x_bars=args.grf_x_bars)
     for r in res:
         print(r["config"], "ACCEPTED" if r["accepted"] else "not accepted",
+              "horizontal-GRF bars " + ("met" if r.get("grf_x_bars_ok") else "not met"),
               {m: round(v, 3) for m, v in r["survived_s"].items()},
               {m: {k: (mm or {}).get(k) for k in ("cycle_s", "duty_factor", "cycle_change_pct")}
                for m, mm in r["metrics_by_mode"].items()})
