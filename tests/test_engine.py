@@ -151,6 +151,7 @@ def test_interrupted_rollout_resumes_to_the_same_arrays(dw, default_cfg, tmp_pat
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_snapshot_is_the_state_after_the_last_right_heel_contact(dw, default_cfg):
     p = _pushed_batch(default_cfg, [0.0])
     s = engine.init_batch(dw, p)

@@ -70,6 +70,7 @@ def delay_runs():
     return _run(cfg0, [base0]), _run(cfg, cases)
 
 
+@pytest.mark.slow
 def test_zero_delays_leave_the_step_unchanged(delay_runs):
     """To rounding, not bit for bit: the history buffer changes how XLA fuses the step, and with it where
     multiply-adds are contracted (about 1e-14 in qvel after 0.3 s); a delay of one step moves it by 1e-6."""
@@ -79,6 +80,7 @@ def test_zero_delays_leave_the_step_unchanged(delay_runs):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-11)
 
 
+@pytest.mark.slow
 def test_per_case_delays_change_behaviour_inside_one_batch(delay_runs):
     _, s = delay_runs
     q = s.qpos

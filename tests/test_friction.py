@@ -379,6 +379,7 @@ def test_friction_off_walker_step_is_the_plain_formulas_bit_for_bit(friction_run
     assert int(s_off.n_touchdown.sum()) >= 1  # the feet were on the ground: a real comparison
 
 
+@pytest.mark.slow
 def test_ground_mu_walks_with_the_former_cap_bit_for_bit(cfg, w, s0, monkeypatch):
     """``ground.mu`` keeps the stateless cap it has had since version 0.2 (the friction maps and findings
     were measured with it): the jitted step equals, bit for bit, the step whose ground stage is the

@@ -37,6 +37,7 @@ def sunk(w, params):
     return s.replace(qpos=s.qpos.at[z].add(-0.02))
 
 
+@pytest.mark.slow
 def test_damping_matrix_is_minus_the_ground_forces_velocity_derivative(w, params, sunk):
     wi = dataclasses.replace(w, implicit_contact=True)
     d = step_mod._position(wi, sunk)

@@ -27,7 +27,8 @@ def _mjx_full(w, qpos, qvel):
     return d
 
 
-@pytest.mark.parametrize("fixed_trunk", [False, pytest.param(True, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("fixed_trunk", [False, True])
 def test_planar_quantities_equal_mjx(cfg, params, fixed_trunk):
     w = walker.make_walker(cfg, fixed_trunk=fixed_trunk)
     t = planar.tree(w.mj_model)

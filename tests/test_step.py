@@ -92,6 +92,7 @@ def _wrap(a):
 # the step against MuJoCo's own pipeline
 # --------------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_stages_equal_mjx_forward_pipeline(w, params):
     """Our MJX stages (kinematics, com_pos, crb; com_vel, passive, rne; Euler) give the same next state
     as MJX's fwd_position / fwd_velocity / fwd_acceleration / euler for the same applied force, at a
