@@ -74,7 +74,7 @@ _BAD_ARGUMENTS = [
     (("--fixed-trunk", "--reset", "both"), "reset"),
 ]
 # the fast tier runs a sample of these (each a CLI process); the slow tier runs them all
-_FAST_BAD_ARGUMENTS = [0, 2]
+_FAST_BAD_ARGUMENTS = [2]
 
 
 @pytest.mark.parametrize("args, field", [c if k in _FAST_BAD_ARGUMENTS else pytest.param(*c, marks=pytest.mark.slow)
@@ -221,7 +221,7 @@ _BAD_OPTIONS = [
     (("calibrate", "CALIB", "--out", "X", "--seeds", "8-1"), "--seeds"),
 ]
 # the fast tier runs a sample of these (each a CLI process); the slow tier runs them all
-_FAST_BAD_OPTIONS = [0, 2, 3, 8, 12, 16, 18, 19]
+_FAST_BAD_OPTIONS = [0, 3, 12, 19]
 
 
 @pytest.mark.parametrize("args, fragment", [c if k in _FAST_BAD_OPTIONS else pytest.param(*c, marks=pytest.mark.slow)

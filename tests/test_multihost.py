@@ -196,7 +196,7 @@ _BAD_MULTIHOST = [
     (("--set", "method=\"bisect\"", "--shard", "0/2"), "a method = \"bisect\" sweep cannot be sharded"),
 ]
 # the fast tier runs a sample of these (each a CLI process); the slow tier runs them all
-_FAST_BAD_MULTIHOST = [0, 4, 5, 10]
+_FAST_BAD_MULTIHOST = [0, 10]
 
 
 @pytest.mark.parametrize("args, fragment", [c if k in _FAST_BAD_MULTIHOST else pytest.param(*c, marks=pytest.mark.slow)

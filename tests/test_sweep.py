@@ -225,6 +225,7 @@ def test_smoke_run_writes_labelled_results(smoke):
     assert len(csv_rows) == 1 + 2 * 2
 
 
+@pytest.mark.slow
 def test_batched_cases_equal_cases_run_one_by_one(smoke):
     """The sweep's batched rollout gives each case the outcome and state it gets alone (float64)."""
     sw, out, ds = smoke
