@@ -40,7 +40,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_walker.engine import checkpoint as ckpt_mod
-from mjx_walker.engine.checkpoint import RolloutInterrupted  # noqa: F401 (part of the engine's API)
 from mjx_walker.engine.chunk import Recorder, snapshot_lags, chunking
 from mjx_walker.engine.devices import CPU_SAFE_BLOCK, Devices, pad_to, plan, take
 from mjx_walker.engine.programs import Programs, ahead_args, has_lapack

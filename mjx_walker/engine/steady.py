@@ -12,7 +12,6 @@ are kept, so anyone can see the cycle stop changing.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import numpy as np
@@ -119,11 +118,6 @@ def _setup(w: walker.Walker, spec: SteadySpec, orbit_lag: int) -> dict:
     chunk = engine.chunking(total, int(round(1.0 / w.dt)), every)[0]
     return dict(steps=total, chunk_steps=chunk, recorder=engine.Recorder(every, _hc_sample),
                 snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()))
-
-
-def nominal_cycle_s(cfgs: list[WalkerConfig]) -> float:
-    """The longest nominal gait cycle (2 pi / omega, s) among the configs."""
-    return max(2 * math.pi / c.cpg.omega_rad_s for c in cfgs)
 
 
 def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,

@@ -32,7 +32,7 @@ from mjx_walker import engine
 from mjx_walker.engine import progress
 from mjx_walker.config.outputs import atomic_write
 from mjx_walker.config.schema import integer, number
-from mjx_walker.analysis.limits import DIRECTIONS, Tried, boundaries, key_dims  # noqa: F401 (re-exported)
+from mjx_walker.analysis.limits import DIRECTIONS, boundaries, key_dims
 
 
 
@@ -49,7 +49,7 @@ class BisectSpec:
 
 def plan(ds, spec: BisectSpec) -> list[tuple[tuple, int, np.ndarray]]:
     """The next round's probes: ``(limit index, direction index, magnitudes)`` per bracket to refine:
-    the brackets of :func:`mjx_walker.results.boundaries` wider than ``tolerance_N`` (good baselines only)."""
+    the brackets of :func:`mjx_walker.analysis.limits.boundaries` wider than ``tolerance_N`` (good baselines only)."""
     shape = tuple(ds.sizes[d] for d in key_dims(ds))
     j = np.arange(1, spec.points + 1)
     out = []

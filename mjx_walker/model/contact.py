@@ -54,7 +54,8 @@ def point_forces(x, z, vx, vz, anchor, touching_prev, kx, cx, kz, cz, mu=0.0):
     force is the cap and the anchor slides so that the spring-damper gives exactly it; a point whose
     spring force lies inside the cap at the next step sticks again, whatever it did before. Kept as it
     was since version 0.2 (the friction maps and findings were measured with it); static and sliding
-    friction with a carried sliding state are :func:`sliding_point_forces`.
+    friction with a carried sliding state are :func:`sliding_point_forces`, of which this is the case
+    mu_s = mu_k = mu with the sliding state forgotten at every step.
 
     Args:
       x, z: (...,) point position, m (ground at z = 0).
@@ -66,20 +67,11 @@ def point_forces(x, z, vx, vz, anchor, touching_prev, kx, cx, kz, cz, mu=0.0):
     Returns:
       (fx, fz, anchor, touching): forces in N, the updated anchor and below-ground flags.
     """
+    # The cap is static and sliding friction with mu_s = mu_k = mu whose sliding state is forgotten at
+    # every step: each step starts from sticking (tested equal, bit for bit, to the cap's own formula).
     xp = namespace(x, z, vx, vz, anchor, kx, mu)
-    touching = z < 0.0
-    anchor = xp.where(touching & ~touching_prev, x, anchor)
-    fz = xp.where(touching, xp.maximum(0.0, -kz * z - cz * vz), 0.0)
-    fx = xp.where(touching, -kx * (x - anchor) - cx * vx, 0.0)
-    limited = mu > 0
-    cap = mu * fz
-    slides = limited & (xp.abs(fx) > cap)
-    fx_cap = xp.clip(fx, -cap, cap)
-    # Sliding: move the anchor so that the spring-damper gives exactly the capped force here.
-    safe_kx = xp.where(kx > 0, kx, 1.0)
-    anchor = xp.where(slides & (kx > 0), x + (fx_cap + cx * vx) / safe_kx, anchor)
-    fx = xp.where(slides, fx_cap, fx)
-    return fx, fz, anchor, touching
+    sticking = xp.zeros(xp.shape(x), SLIDING_DTYPE)
+    return sliding_point_forces(x, z, vx, vz, anchor, touching_prev, sticking, kx, cx, kz, cz, mu, mu)[:4]
 
 
 def ground_forces(x, z, vx, vz, anchor, touching_prev, sliding_prev, kx, cx, kz, cz, mu, mu_static, mu_sliding):
