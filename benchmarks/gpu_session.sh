@@ -4,9 +4,9 @@
 #   bash benchmarks/gpu_session.sh TARGET...      (files under $OUT, default ./runs/perf)
 #
 # Targets (each is one or more plain commands; docs/performance.md lists the same commands):
-#   fig5_fast  sweeps/fig5_fast.toml twice against a fresh compile cache (cold, then warm), the batch-1 step
+#   fig5       sweeps/fig5.toml twice against a fresh compile cache (cold, then warm), the batch-1 step
 #              of the same settings, each run's timeline and the cold-against-warm map comparison
-#   fig5       the paper's map with the default settings (mjx-walker sweep fig5)
+#   fig5_reference  the paper's map with the reference protocol (mjx-walker sweep fig5_reference)
 #   raw        raw steps/s of the planar dynamics at 16,384 / 65,536 cases, MJX on the host CPU with 1 / 4 / 16
 #              forced devices, MuJoCo C in 16 processes (one bench call)
 #   raw_mjx    raw steps/s of MJX's dynamics (the default) at 1 / 16,384 cases
@@ -28,20 +28,20 @@ run() { echo "== $(date +%T) $*" | tee -a "$W/log.txt"; "$@" 2>&1 | tee -a "$W/l
 mj() { run python3 -m mjx_walker.cli "$@"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee -a "$W/log.txt"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" | tee -a "$W/log.txt"
-FAST="--set sim.dynamics=planar --set sim.dt_s=0.001 --set sim.contact_damping=implicit"  # the batch-1 row's step = fig5_fast's
+FAST="--set sim.dynamics=planar --set sim.dt_s=0.001 --set sim.contact_damping=implicit"  # the batch-1 row's step = fig5's
 for target in "$@"; do
   case $target in
-    fig5_fast)
-      export MJX_WALKER_CACHE_DIR=$W/xla_fig5_fast; rm -rf "$MJX_WALKER_CACHE_DIR"   # cold: an empty persistent cache
+    fig5)
+      export MJX_WALKER_CACHE_DIR=$W/xla_fig5; rm -rf "$MJX_WALKER_CACHE_DIR"   # cold: an empty persistent cache
       for run_name in cold warm; do
-        mj bench --batches 1 --seconds 1 --mujoco-c 0 $FAST --sweep fig5_fast --sweep-out "$W/fig5_fast_$run_name" \
-          --out "$W/bench_fig5_fast_$run_name.json" --quiet
-        run python3 benchmarks/sweep_timeline.py "$W/fig5_fast_$run_name" --out "$W/timeline_fig5_fast_$run_name.json"
+        mj bench --batches 1 --seconds 1 --mujoco-c 0 $FAST --sweep fig5 --sweep-out "$W/fig5_$run_name" \
+          --out "$W/bench_fig5_$run_name.json" --quiet
+        run python3 benchmarks/sweep_timeline.py "$W/fig5_$run_name" --out "$W/timeline_fig5_$run_name.json"
       done
-      mj compare "$W/fig5_fast_cold" "$W/fig5_fast_warm" --out "$W/compare_fig5_fast_cold_vs_warm.json"
-      mj findings "$W/fig5_fast_warm"
+      mj compare "$W/fig5_cold" "$W/fig5_warm" --out "$W/compare_fig5_cold_vs_warm.json"
+      mj findings "$W/fig5_warm"
       unset MJX_WALKER_CACHE_DIR ;;
-    fig5) mj sweep fig5 --out "$W/fig5" --quiet ;;
+    fig5_reference) mj sweep fig5_reference --out "$W/fig5_reference" --quiet ;;
     raw) mj bench --batches 16384 65536 --seconds 1 --mujoco-c 16 --cpu-devices 1 4 16 --cpu-batch 256 \
            --set sim.dynamics=planar --out "$W/bench_raw.json" --quiet ;;
     raw_mjx) mj bench --batches 1 16384 --seconds 1 --mujoco-c 0 --out "$W/bench_raw_mjx.json" --quiet ;;

@@ -9,7 +9,7 @@ of the ``[acceptance]`` tolerances (``outcome.orbit_distance``: 1 is the early-a
 steady state much nearer than 1 is the same gait for what the sweep checks). Prints one table and
 writes a JSON list of rows.
 
-    python benchmarks/steady_convergence.py --sweep fig5_fast --ref 10:10 --walks 10:20 3:7 4:6 --out FILE.json
+    python benchmarks/steady_convergence.py --sweep fig5 --ref 10:10 --walks 10:20 3:7 4:6 --out FILE.json
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sweep", default="fig5_fast")
+    ap.add_argument("--sweep", default="fig5")
     ap.add_argument("--walks", nargs="+", default=["5:5", "4:6", "6:4"],
                     help="settle_s:after_switch_s pairs to compare with the sweep's own")
     ap.add_argument("--ref", default=None, help="settle_s:after_switch_s of the reference (default: the sweep's own)")

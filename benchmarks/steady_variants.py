@@ -3,7 +3,7 @@
 print one row per variant (compile s, us per step). On a GPU a batch of 4 is launch-bound, so the
 difference between the rows is the per-step cost of recording and of keeping snapshots.
 
-    python benchmarks/steady_variants.py [--sweep fig5_fast] [--set KEY=VALUE ...] [--chunks 3] [--out FILE.json]
+    python benchmarks/steady_variants.py [--sweep fig5] [--set KEY=VALUE ...] [--chunks 3] [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from mjx_walker.model import walker
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sweep", default="fig5_fast")
+    ap.add_argument("--sweep", default="fig5")
     ap.add_argument("--set", action="append", default=[], help="a --sweep-set for the sweep file")
     ap.add_argument("--chunks", type=int, default=3, help="chunks timed per variant (after one warm-up chunk)")
     ap.add_argument("--every", type=int, nargs="*", default=None, help="record intervals to try (steps)")

@@ -162,7 +162,10 @@ def _add_bench(sub) -> None:
     be.add_argument("--sweep", default=None, help="also time this sweep end to end (e.g. fig5)")
     be.add_argument("--sweep-out", default=None, help="keep that sweep's run directory here (default: a temp dir)")
     be.add_argument("--mujoco-c", type=schema.arg_type({"kind": "integer", "lo": 0, "hi": 4096}, "--mujoco-c"),
-                    default=None, help="MuJoCo C processes (default: all cores; 0: skip)")
+                    default=None, help="MuJoCo C processes, the controller compiled with numba (default: all "
+                    "cores; 0: skip)")
+    be.add_argument("--mujoco-c-numpy", action="store_true",
+                    help="also the MuJoCo C rows with the controller in numpy (Python per step)")
     be.add_argument("--unroll", type=schema.arg_type({"kind": "integer", "lo": 1, "hi": 64}, "--unroll"), default=1,
                     help="steps per device-loop iteration in the raw rows")
     be.add_argument("--cpu-devices", type=schema.arg_type({"kind": "integer", "lo": 1, "hi": 4096}, "--cpu-devices"),

@@ -201,3 +201,30 @@ def test_mujoco_c_baseline_steps_the_same_model_as_mjx():
     np.testing.assert_allclose(c.d.qpos, np.asarray(ref.qpos), atol=1e-9)
     np.testing.assert_allclose(c.phi, np.asarray(ref.phi), atol=1e-9)
     assert c.n_hc == int(ref.n_hc[0]) >= 2 and c.outcome == int(ref.outcome) == Outcome.WALKING
+
+
+@pytest.mark.parametrize("ground", [
+    pytest.param({}, id="paper"),
+    pytest.param({"ground.mu_static": 0.9, "ground.mu_sliding": 0.6}, id="stick-slip", marks=pytest.mark.slow),
+    pytest.param({"ground.mu": 0.7}, id="cap", marks=pytest.mark.slow)])
+def test_compiled_mujoco_c_baseline_equals_the_numpy_baseline(ground):
+    """The compiled baseline (MuJoCo C called from numba, its own loops of the equations) follows the
+    numpy baseline to round-off over 2 s: pushes, phase resets, friction models, outcome, heel contacts."""
+    pytest.importorskip("numba")
+    from mjx_walker.experiments import baseline_numba
+
+    cfg = config.load_config(DEFAULT, ground)
+    w = walker.make_walker(cfg)
+    p = walker.params_from_config(cfg, reset="both", reset_start_s=0.5, xp=np)
+    p = p.replace(push_force=np.asarray(-60.0), push_start=np.int32(1500), push_steps=np.int32(200))
+    s = jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
+    ref = baseline.run(baseline.from_state(cfg, p, s), 4000)
+    c = baseline_numba.Case(cfg, p, s)
+    assert c.run(4000) == ref.step == 4000 or ref.outcome != Outcome.WALKING
+    np.testing.assert_allclose(c.d.qpos, ref.d.qpos, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c.d.qvel, ref.d.qvel, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(c.phi, ref.phi, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c.anchor, ref.anchor, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(c.sliding, ref.sliding)
+    assert (c.step, c.outcome, c.outcome_step, int(c.ist[8])) == (ref.step, ref.outcome, ref.outcome_step, ref.n_hc)
+    assert ref.n_hc >= 2

@@ -454,3 +454,22 @@ def test_orbit_distance_is_the_scaled_distance_to_the_orbit_polyline():
     assert np.isclose(d(q0, v0 + 0.4 * step, ph0, same(q0), rv, same(ph0)), 0.0, atol=1e-12)
     assert np.isclose(d(q0, v0 + 0.4 * step, ph0, same(q0), same(v0), same(ph0)), 9.2)  # one state only
     assert np.isclose(d(q0, v0 + 2.0 * step, ph0, same(q0), rv, same(ph0)), 23.0)  # beyond the polyline's end
+
+
+@pytest.mark.slow
+def test_shipped_fig5_agrees_with_the_reference_protocol_on_a_coarse_grid(tmp_path):
+    """sweeps/fig5.toml (planar dynamics, 1 ms implicit step, early acceptance, short steady walks)
+    against sweeps/fig5_reference.toml (MJX, 0.5 ms explicit, 10 s + 10 s) on a coarse grid with a
+    shorter horizon, on the CPU: survival may flip only next to a limit, and few do."""
+    from mjx_walker.io import results
+
+    grid = ["modes=['none', 'both']", "timing_pct={start=10, stop=70, step=30}",
+            "magnitude_N={start=-160, stop=160, step=40}", "horizon_s=5.0"]
+    fast = sweep.run(sweep.load("fig5", grid), tmp_path / "fast", progress_bar=False)
+    ref = sweep.run(sweep.load("fig5_reference", grid), tmp_path / "ref", progress_bar=False)
+    c = results.compare(ref, fast)
+    assert c["cases"] == 2 * 3 * 9
+    assert c["flips_elsewhere"] == 0, c
+    assert c["survival_flips"] <= 0.1 * c["cases"], c
+    sa = ref["outcome"].values == 0
+    assert sa.any() and (~sa).any()  # the grid spans both survival and falls in the reference

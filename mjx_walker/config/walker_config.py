@@ -224,6 +224,11 @@ class SimConfig:
     dynamics: str = choice(("mjx", "planar"), "the rigid-body dynamics: 'mjx' (MJX's kinematics, inertia and bias "
                            "forces, the reference) or 'planar' (the same equations of the planar tree in closed form, "
                            "module planar: fewer GPU kernels per step)", default="mjx")
+    backend: str = choice(("xla", "pallas", "auto"), "how a chunk of steps runs: 'xla' (vmap of the step in a loop, "
+                          "XLA's kernels; the CPU path and the reference), 'pallas' (the whole step fused into one "
+                          "Pallas kernel that loops many steps per launch, engine.kernel; needs dynamics = 'planar'; "
+                          "on a CPU it runs in interpret mode, for tests) or 'auto' (pallas on a GPU, xla on a CPU)",
+                          default="xla")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -318,6 +323,9 @@ class WalkerConfig:
         if o.min_hip_height_m >= standing:
             raise ConfigError(f"outcome.min_hip_height_m = {o.min_hip_height_m} m: must be below the standing hip "
                               f"height thigh + shank + ankle = {standing:.3f} m, or every case falls at once")
+        if s.backend in ("pallas", "auto") and s.dynamics != "planar":
+            raise ConfigError(f"sim.backend = {s.backend!r} needs sim.dynamics = 'planar' (got {s.dynamics!r}): only the "
+                              "closed-form planar dynamics are fused into the kernel")
         if s.record_interval_s < dt:
             raise ConfigError(f"sim.record_interval_s = {s.record_interval_s}: must be >= sim.dt_s = {dt}")
         steps_of("sim.record_interval_s", s.record_interval_s, dt)

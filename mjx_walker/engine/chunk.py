@@ -41,6 +41,20 @@ def full_sample(w: walker.Walker, p: WalkerParams, s: State) -> dict:
     return dict(lean_sample(w, p, s), qvel=s.qvel, act=s.act, points=walker.stick_points(w, p, s.qpos))
 
 
+def case_step(w: walker.Walker, lags: tuple[int, ...] = ()):
+    """``(p, s, snap) -> (s, snap)`` of one case: one step, and each snapshot of ``snap`` updated where
+    the case is ``lags[k]`` steps past its latest right heel contact. The one-case function that both
+    backends batch (``vmap`` here, lane vectors in ``kernel``)."""
+    def one(p, s, snap):
+        s = step_fn(w, p, s)
+        if lags:
+            since = s.step - 1 - s.last_hc[0]  # steps since the latest right heel contact
+            snap = tuple(jax.tree_util.tree_map(lambda a, b: jnp.where(since == lag, a, b), s, sn)
+                         for lag, sn in zip(lags, snap))
+        return s, snap
+    return one
+
+
 def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, lags: tuple[int, ...] = (),
                unroll: int = 1):
     """``(p, s, snap) -> (s, snap, records)`` for a batch: ``chunk_steps`` steps of every case.
@@ -52,15 +66,7 @@ def make_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = N
     if recorder is not None and chunk_steps % recorder.every:
         raise ValueError(f"chunk of {chunk_steps} steps is not a multiple of the record interval {recorder.every}")
 
-    def one(p, s, snap):
-        s = step_fn(w, p, s)
-        if lags:
-            since = s.step - 1 - s.last_hc[0]  # steps since the latest right heel contact
-            snap = tuple(jax.tree_util.tree_map(lambda a, b: jnp.where(since == lag, a, b), s, sn)
-                         for lag, sn in zip(lags, snap))
-        return s, snap
-
-    vone = jax.vmap(one)
+    vone = jax.vmap(case_step(w, lags))
 
     def chunk(p, s, snap):
         if recorder is None:

@@ -15,6 +15,16 @@ from mjx_walker.engine.devices import abstract, pad_to, plan
 from mjx_walker.model import walker
 
 
+def chunk_program(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, lags: tuple[int, ...] = (),
+                  unroll: int = 1):
+    """The chunk function of the walker's backend (``sim.backend``): ``make_chunk`` (XLA) or the fused
+    Pallas kernel (``kernel.make_fused_chunk``; ``unroll`` does not apply). Same signature and results."""
+    if w.backend == "pallas":
+        from mjx_walker.engine.kernel import make_fused_chunk
+        return make_fused_chunk(w, chunk_steps, recorder, tuple(lags))
+    return make_chunk(w, chunk_steps, recorder, tuple(lags), unroll)
+
+
 def has_lapack(lowered) -> bool:
     try:
         text = lowered.as_text()
@@ -70,7 +80,7 @@ class Programs:
                  lags: tuple[int, ...] = (), unroll: int = 1):
         self.w = w
         self.setup = (chunk_steps, recorder, tuple(lags), unroll)
-        self.jitted = jax.jit(make_chunk(w, chunk_steps, recorder, tuple(lags), unroll))
+        self.jitted = jax.jit(chunk_program(w, chunk_steps, recorder, tuple(lags), unroll))
         self._futures: dict[tuple, Any] = {}
         self._pool = None
         self._lowerer = None  # the one thread that lowers programs compiled ahead in the background

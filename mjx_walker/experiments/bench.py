@@ -63,8 +63,9 @@ def raw_row(cfg, batch: int, seconds: float, unroll: int = 1) -> dict:
             "batch": batch, "steps_per_s": n / info["run_s"], "sim_s_per_wall_s": n * dt / info["run_s"],
             "compile_s": info["compile_s"], "run_s": info["run_s"], "steps": n, "dt_s": dt,
             "case_s_decided_per_wall_s": n * dt / info["run_s"],  # raw: every case is stepped to the end
+            "us_per_step": 1e6 * info["run_s"] / (n / batch),  # wall time of one step of the whole batch
             "peak_bytes": _peak_bytes(), "devices": len(info["devices"]), "jacobian": cfg.sim.jacobian,
-            "contact_damping": cfg.sim.contact_damping, "dynamics": cfg.sim.dynamics, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+            "contact_damping": cfg.sim.contact_damping, "dynamics": cfg.sim.dynamics, "backend": w.backend, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
@@ -102,12 +103,15 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
     return row
 
 
-def cpu_row(batch: int, seconds: float, devices: int) -> dict:
-    """MJX on CPU over ``devices`` forced host devices, measured in a fresh subprocess."""
+def cpu_row(batch: int, seconds: float, devices: int, overrides: dict | None = None) -> dict:
+    """MJX on CPU over ``devices`` forced host devices (the raw rows' config ``overrides``, with the XLA
+    backend), measured in a fresh subprocess."""
     env = dict(os.environ, JAX_PLATFORMS="cpu",
                XLA_FLAGS=f"--xla_force_host_platform_device_count={devices} " + os.environ.get("XLA_FLAGS", ""))
+    over = dict(overrides or {}, **{"sim.backend": "xla"})
     code = ("import json,sys,jax; jax.config.update('jax_enable_x64', True); from mjx_walker import bench, config; "
-            f"print('ROW', json.dumps(bench.raw_row(config.load_config(None), {batch}, {seconds})))")
+            f"over = json.loads({json.dumps(json.dumps(over))}); "
+            f"print('ROW', json.dumps(bench.raw_row(config.load_config(None, over), {batch}, {seconds})))")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=3600)
     m = re.search(r"^ROW (.*)$", out.stdout, re.M)
     if out.returncode or not m:
@@ -137,9 +141,15 @@ def _sample_cases(sw, out_dir: Path, n: int, rng: np.random.Generator):
     return cases, idx, oc[idx], near[idx]
 
 
-def mujoco_c_rows(sw, out_dir: Path | None, processes: int, seconds: float, rng) -> list[dict]:
-    """MuJoCo C throughput (one process per core) and, with a finished sweep, outcome agreement."""
-    from mjx_walker.experiments import baseline
+def mujoco_c_rows(sw, out_dir: Path | None, processes: int, seconds: float, rng, compiled: bool = True) -> list[dict]:
+    """MuJoCo C throughput (one process per core) and, with a finished sweep, outcome agreement.
+    ``compiled``: the controller compiled with numba (``baseline_numba``, engine ``mujoco-c-numba``), else in
+    numpy (``baseline``, engine ``mujoco-c``)."""
+    if compiled:
+        from mjx_walker.experiments import baseline_numba as baseline
+    else:
+        from mjx_walker.experiments import baseline
+    engine_name = "mujoco-c-numba" if compiled else "mujoco-c"
 
     cfg = sw.variants[0] if sw is not None else config_mod.load_config(None)
     dt = cfg.sim.dt_s
@@ -152,7 +162,7 @@ def mujoco_c_rows(sw, out_dir: Path | None, processes: int, seconds: float, rng)
         r = baseline.throughput(cfg, pairs, steps, processes)
         c_out = np.asarray(r["outcomes"])
         agree = c_out == mjx_out
-        rows.append({"engine": "mujoco-c", "device": f"cpu-{os.cpu_count()}core", "dtype": "float64",
+        rows.append({"engine": engine_name, "device": f"cpu-{os.cpu_count()}core", "dtype": "float64",
                      "batch": processes, "steps_per_s": r["steps_per_s"], "per_process_steps_per_s":
                      r["per_process_steps_per_s"], "wall_s": r["wall_s"], "cases": len(idx),
                      "outcome_agreement": float(agree.mean()), "disagree_near_limit": int((~agree & near).sum()),
@@ -164,10 +174,26 @@ def mujoco_c_rows(sw, out_dir: Path | None, processes: int, seconds: float, rng)
         s = jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
         steps = int(round(seconds / dt))
         r = baseline.throughput(cfg, [(p, s)] * processes, steps, processes)
-        rows.append({"engine": "mujoco-c", "device": f"cpu-{os.cpu_count()}core", "dtype": "float64",
+        rows.append({"engine": engine_name, "device": f"cpu-{os.cpu_count()}core", "dtype": "float64",
                      "batch": processes, "steps_per_s": r["steps_per_s"],
                      "per_process_steps_per_s": r["per_process_steps_per_s"], "wall_s": r["wall_s"]})
     return rows
+
+
+CPU_ENGINES = ("mujoco-c-numba", "mujoco-c", "mjx-cpu")
+"""The CPU rows a GPU row is compared with (best of them, same host, same run)."""
+
+
+def best_cpu_ratio(rows: list[dict]) -> dict | None:
+    """The ``ratio`` row: the best raw GPU (or this device's) steps/s over the best CPU row's, or None."""
+    raw = [r for r in rows if r["engine"] == "mjx"]
+    cpu = [r for r in rows if r["engine"] in CPU_ENGINES]
+    if not raw or not cpu:
+        return None
+    b, c = max(raw, key=lambda r: r["steps_per_s"]), max(cpu, key=lambda r: r["steps_per_s"])
+    return {"engine": "ratio", "device": b["device"], "batch": b["batch"], "steps_per_s": b["steps_per_s"],
+            "best": f"mjx {b.get('backend', 'xla')} batch {b['batch']}", "best_cpu": f"{c['engine']} x {c['batch']}",
+            "cpu_steps_per_s": c["steps_per_s"], "ratio": b["steps_per_s"] / c["steps_per_s"]}
 
 
 def _fmt(v) -> str:
@@ -179,8 +205,8 @@ def _fmt(v) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    cols = ["engine", "dynamics", "device", "dtype", "dt_s", "batch", "steps_per_s", "case_s_decided_per_wall_s", "fig5_wall_s",
-            "compile_s", "peak_bytes", "outcome_agreement"]
+    cols = ["engine", "dynamics", "backend", "device", "dtype", "dt_s", "batch", "steps_per_s", "us_per_step",
+            "case_s_decided_per_wall_s", "fig5_wall_s", "compile_s", "peak_bytes", "outcome_agreement", "ratio"]
     lines = [" | ".join(cols), " | ".join("---" for _ in cols)]
     for r in rows:
         lines.append(" | ".join(_fmt(r.get(c)) for c in cols))
@@ -194,7 +220,8 @@ def main(args) -> list[dict]:
     from mjx_walker.config.outputs import check_file_target
 
     check_file_target(out)
-    cfg = config_mod.load_config(None, dict(config_mod.parse_override(t) for t in getattr(args, "set", [])))
+    overrides = dict(config_mod.parse_override(t) for t in getattr(args, "set", []))
+    cfg = config_mod.load_config(None, overrides)
     sweep_set = tuple(getattr(args, "sweep_set", None) or ())
     if args.sweep:  # loaded (and so validated) before anything runs
         from mjx_walker.experiments import sweep as sweep_mod
@@ -227,16 +254,20 @@ def main(args) -> list[dict]:
         log(table(rows[-1:]))
         save()
     for n in getattr(args, "cpu_devices", None) or []:
-        rows.append(cpu_row(getattr(args, "cpu_batch", 256), args.seconds, n))
+        rows.append(cpu_row(getattr(args, "cpu_batch", 256), args.seconds, n, overrides))
         log(table(rows[-1:]))
         save()
     if nproc:
-        rows.extend(mujoco_c_rows(sw, run_dir, nproc, args.seconds, np.random.default_rng(0)))
+        rows.extend(mujoco_c_rows(sw, run_dir, nproc, args.seconds, np.random.default_rng(0), compiled=True))
         save()
-    mjx_best = max((r["steps_per_s"] for r in rows if r["engine"] == "mjx"), default=None)
-    c_rows = [r for r in rows if r["engine"] == "mujoco-c"]
-    if mjx_best and c_rows:
-        print(f"MJX best raw / MuJoCo C ({c_rows[0]['batch']} processes): {mjx_best / c_rows[0]['steps_per_s']:.0f}x")
+        if getattr(args, "mujoco_c_numpy", False):
+            rows.extend(mujoco_c_rows(sw, run_dir, nproc, args.seconds, np.random.default_rng(0), compiled=False))
+            save()
+    ratio = best_cpu_ratio(rows)
+    if ratio is not None:
+        rows.append(ratio)
+        save()
+        print(f"best raw ({ratio['best']}) / best CPU row ({ratio['best_cpu']}, same host): {ratio['ratio']:.0f}x")
     print(table(rows))
     print(f"wrote {out}")
     return rows

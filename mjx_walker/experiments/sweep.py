@@ -129,7 +129,7 @@ class EngineSpec:
 SWITCH_INTERVAL_MS = 0.2
 """Python's thread switch interval while a sweep runs (ms; Python's default is 5 ms). The lowering and
 import threads beside the device's work hold the GIL that long at a time, and each chunk's bookkeeping
-waits for it several times: at 5 ms a 0.10 s chunk took 0.18-0.45 s inside a sweep (H100, fig5_fast)."""
+waits for it several times: at 5 ms a 0.10 s chunk took 0.18-0.45 s inside a sweep (H100, the fast fig5)."""
 
 
 @contextlib.contextmanager

@@ -60,6 +60,8 @@ class Walker:
     """Ground dampers implicit in the Euler step (``sim.contact_damping = "implicit"``)."""
     planar: planar.Tree | None = None
     """The closed-form planar dynamics (``sim.dynamics = "planar"``); None: MJX's."""
+    backend: str = "xla"
+    """How the engine runs a chunk of steps (``sim.backend``): 'xla' or 'pallas' (``engine.kernel``)."""
 
     def __hash__(self) -> int:
         return id(self)
@@ -92,7 +94,14 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
                   foot_dof_mask=mask, hat_dof_mask=hat_mask, template=mjx.make_data(m, **dev),
                   hat_length=cfg.body.hat_length_m, history=hist, key=body.model_key(cfg),
                   implicit_contact=cfg.sim.contact_damping == "implicit",
-                  planar=planar.tree(mj) if cfg.sim.dynamics == "planar" else None)
+                  planar=planar.tree(mj) if cfg.sim.dynamics == "planar" else None, backend=backend_of(cfg))
+
+
+def backend_of(cfg: WalkerConfig) -> str:
+    """The chunk backend that ``sim.backend`` names here: 'auto' is 'pallas' on a GPU, 'xla' elsewhere."""
+    if cfg.sim.backend == "auto":
+        return "pallas" if jax.default_backend() == "gpu" else "xla"
+    return cfg.sim.backend
 
 
 def native_dtype():

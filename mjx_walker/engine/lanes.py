@@ -1,0 +1,417 @@
+"""A step function of one case, run on a block of cases as flat lane vectors (the fused kernel's body).
+
+The walker's step is written for one case: small arrays (qpos (9,), the mass matrix (9, 9), the sole
+points (2, 4)) and unrolled element-wise formulas. A GPU kernel over a block of cases wants the
+opposite shape: every quantity a vector over the block's cases ("lanes"), one register per thread,
+and nothing else. :func:`run` gets there without a second copy of the equations: it traces the
+one-case function to its jaxpr and interprets that jaxpr on *lane arrays* -- numpy object arrays of
+the per-case shape whose elements are (lanes,) vectors (or host constants). Then
+
+- an element-wise primitive applies per element, on vectors (a jaxpr's element-wise operands have the
+  same shape, apart from scalars);
+- a rearrangement (slice, squeeze, reshape, broadcast, concatenate, stack, pad, rev, transpose) moves
+  elements and emits no operation at all;
+- a reduction is a chain of element-wise operations, in index order;
+- an index that is data (a delay buffer's slot) is a chain of selects over the static candidates;
+- an operation on host constants only is evaluated on the host (constant folding).
+
+What comes out is straight-line code over (lanes,) vectors: inside a Pallas kernel, one fused program;
+outside one (tests), ordinary vectorized JAX. A primitive the interpreter does not know raises
+:class:`NotImplementedError` naming it, at trace time.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.extend import core as jcore
+
+ELEMENTWISE = frozenset("""
+abs acos acosh add and asin asinh atan atan2 atanh cbrt ceil clamp convert_element_type cos cosh div eq erf
+erf_inv erfc exp exp2 expm1 floor ge gt imag integer_pow is_finite le log log1p logistic lt max min mul ne neg
+nextafter not or pow real reduce_precision rem round rsqrt select_n shift_left shift_right_arithmetic
+shift_right_logical sign sin sinh sqrt square sub tan tanh xor copy copy_p
+""".split())
+
+REDUCTIONS = {"reduce_sum": "add", "reduce_max": "max", "reduce_min": "min", "reduce_and": "and",
+              "reduce_or": "or", "reduce_prod": "mul"}
+
+
+def is_const(e) -> bool:
+    """Whether a lane-array element is a host constant (a numpy scalar), not a vector."""
+    return isinstance(e, (np.generic, np.ndarray))
+
+
+def const_array(value, dtype=None) -> np.ndarray:
+    """A host array as a lane array of numpy scalars."""
+    a = np.asarray(value, dtype)
+    out = np.empty(a.shape, object)
+    for idx in np.ndindex(a.shape):
+        out[idx] = a[idx][()]
+    return out
+
+
+def vector(e, lanes: int, dtype) -> jax.Array:
+    """Element ``e`` as a (lanes,) vector of ``dtype``."""
+    if is_const(e):
+        return jnp.full((lanes,), e, dtype)
+    return e if e.dtype == dtype else e.astype(dtype)
+
+
+def _shortcut(name: str, elems, dtype):
+    """The result of an element-wise operation with a neutral or absorbing constant operand, without the
+    operation (None: no shortcut): x * 1, x + 0, x - 0, x / 1, select with a constant predicate, and / or
+    with a constant flag; x * 0 is 0. The walker's formulas multiply by many constant 0/1 masks (Jacobian
+    columns of dofs that do not move a point, sign vectors): a third of the step's operations. All are exact
+    for finite x; only a non-finite x * 0 differs (0, not NaN), which the outcome rules see anyway in qpos
+    or qvel as unstable."""
+    def val(e):
+        return np.asarray(e).item() if is_const(e) else None
+
+    def same(e):  # e as the result, if it already has the result's dtype
+        return e if (not is_const(e) and e.dtype == dtype) else None
+
+    if name in ("mul", "add", "sub", "div", "and", "or") and len(elems) == 2:
+        a, b = elems
+        va, vb = val(a), val(b)
+        floating = jnp.issubdtype(dtype, jnp.floating)
+        if name == "mul":
+            if vb == 1:
+                return same(a)
+            if va == 1:
+                return same(b)
+            if floating and (va == 0 or vb == 0):
+                return np.asarray(0, dtype)[()]
+        elif name == "add":
+            if vb == 0 and vb is not None:
+                return same(a)
+            if va == 0 and va is not None:
+                return same(b)
+        elif name in ("sub", "div"):
+            if vb == (0 if name == "sub" else 1) and vb is not None:
+                return same(a)
+        elif dtype == np.bool_:
+            for k, v in ((0, va), (1, vb)):
+                if v is None:
+                    continue
+                other = elems[1 - k]
+                if name == "and":
+                    return same(other) if v else np.asarray(False)[()]
+                return np.asarray(True)[()] if v else same(other)
+    if name == "select_n" and is_const(elems[0]):
+        pick = elems[1 + int(np.asarray(elems[0]).item())]
+        return pick if is_const(pick) or pick.dtype == dtype else None
+    return None
+
+
+def _is_finite(it, x):
+    """is_finite(x) as x - x == 0 (NaN for NaN and +-inf, 0 otherwise): the same predicate, in operations
+    every kernel backend lowers."""
+    return it.binop("eq", it.binop("sub", x, x, x.dtype), np.asarray(0, x.dtype)[()], np.bool_)
+
+
+def _sign(it, x):
+    """sign(x) as selects: +1 above 0, -1 below, x itself otherwise (keeps +-0 and NaN, as lax.sign)."""
+    dt = x.dtype
+    one, zero = np.asarray(1, dt)[()], np.asarray(0, dt)[()]
+    neg = it.select(it.binop("lt", x, zero, np.bool_), np.asarray(-1, dt)[()], x if jnp.issubdtype(dt, jnp.floating)
+                    else zero, dt)
+    return it.select(it.binop("gt", x, zero, np.bool_), one, neg, dt)
+
+
+_REWRITES = {"is_finite": _is_finite, "sign": _sign}
+"""Element-wise primitives computed from others on vectors (the Triton lowering lacks or mistreats them)."""
+
+
+class _Interp:
+    def __init__(self, lanes: int):
+        self.lanes = lanes
+
+    # -- element-wise ----------------------------------------------------------------------------
+    def apply(self, prim, params, elems, dtype):
+        if all(is_const(e) for e in elems):
+            with jax.ensure_compile_time_eval():
+                out = prim.bind(*[jnp.asarray(e) for e in elems], **params)
+            return np.asarray(out).astype(dtype)[()]
+        short = _shortcut(prim.name, elems, dtype)
+        if short is not None:
+            return short
+        vecs = [vector(e, self.lanes, np.asarray(e).dtype if is_const(e) else e.dtype) for e in elems]
+        return prim.bind(*vecs, **params)
+
+    def elementwise(self, eqn, ins):
+        out_aval = eqn.outvars[0].aval
+        shape = out_aval.shape
+        ins = [np.broadcast_to(a, shape) if a.shape != shape else a for a in ins]
+        out = np.empty(shape, object)
+        rewrite = _REWRITES.get(eqn.primitive.name)
+        for idx in np.ndindex(shape):
+            elems = [a[idx] for a in ins]
+            if rewrite is not None and not all(is_const(e) for e in elems):
+                out[idx] = rewrite(self, *elems)
+            else:
+                out[idx] = self.apply(eqn.primitive, eqn.params, elems, out_aval.dtype)
+        return [out]
+
+    def binop(self, name: str, a, b, dtype):
+        return self.apply(getattr(jax.lax, f"{name}_p"), {}, [a, b], dtype)
+
+    def select(self, pred, on_true, on_false, dtype):
+        """``pred ? on_true : on_false`` (``select_n`` takes the false case first)."""
+        return self.apply(jax.lax.select_n_p, {}, [pred, on_false, on_true], dtype)
+
+    # -- data-dependent indices ------------------------------------------------------------------
+    def clamp_index(self, i, hi: int):
+        """A start index as JAX clamps it: into [0, hi]."""
+        dt = np.asarray(i).dtype if is_const(i) else i.dtype
+        lo_c, hi_c = np.asarray(0, dt)[()], np.asarray(hi, dt)[()]
+        return self.binop("min", self.binop("max", i, lo_c, dt), hi_c, dt)
+
+    def candidates(self, index, hi: int, clamp: bool = True):
+        """[(start, predicate)] for a start index: one static start if the index is a constant, else every
+        start 0..hi with the predicate ``index == start``. ``clamp``: the index clamped into [0, hi] first,
+        as dynamic slices do; otherwise an index out of range matches no start (a scatter's dropped
+        update)."""
+        if is_const(index):
+            c = int(index)
+            if clamp:
+                return [(min(max(c, 0), hi), None)]
+            return [(c, None)] if 0 <= c <= hi else []
+        i = self.clamp_index(index, hi) if clamp else index
+        return [(c, self.binop("eq", i, np.asarray(c, i.dtype)[()], np.bool_)) for c in range(hi + 1)]
+
+    def dynamic_slice(self, eqn, ins):
+        operand, starts = ins[0], [a[()] for a in ins[1:]]
+        sizes = eqn.params["slice_sizes"]
+        dtype = eqn.outvars[0].aval.dtype
+        per_axis = [self.candidates(s, operand.shape[ax] - sizes[ax]) for ax, s in enumerate(starts)]
+        return [self._select_windows(operand, per_axis, sizes, dtype)]
+
+    def _select_windows(self, operand, per_axis, sizes, dtype):
+        """The window of ``sizes`` at the start given per axis by candidates: a select chain over the
+        combinations (one axis dynamic in practice: a ring buffer's slot)."""
+        combos = [((), None)]
+        for cands in per_axis:
+            new = []
+            for starts, pred in combos:
+                for c, q in cands:
+                    both = q if pred is None else (pred if q is None else self.binop("and", pred, q, np.bool_))
+                    new.append((starts + (c,), both))
+            combos = new
+        window = lambda st: operand[tuple(slice(c, c + n) for c, n in zip(st, sizes))]
+        out = window(combos[-1][0]).copy()
+        for starts, pred in reversed(combos[:-1]):
+            win = window(starts)
+            for idx in np.ndindex(out.shape):
+                out[idx] = self.select(pred, win[idx], out[idx], dtype)
+        return out
+
+    def dynamic_update_slice(self, eqn, ins):
+        operand, update, starts = ins[0], ins[1], [a[()] for a in ins[2:]]
+        dtype = eqn.outvars[0].aval.dtype
+        return [self._update_windows(operand, update, starts, dtype)]
+
+    def _update_windows(self, operand, update, starts, dtype, clamp: bool = True):
+        per_axis = [self.candidates(s, operand.shape[ax] - update.shape[ax], clamp) for ax, s in enumerate(starts)]
+        out = operand.copy()
+        for idx in np.ndindex(operand.shape):
+            # the candidate starts whose window covers idx, per axis; none on some axis: idx keeps its value
+            parts = [[(c, q) for c, q in cands if c <= idx[ax] < c + update.shape[ax]] for ax, cands in enumerate(per_axis)]
+            if not all(parts):
+                continue
+            combos = [((), None)]
+            for opts in parts:
+                combos = [(st + (c,), q if p is None else (p if q is None else self.binop("and", p, q, np.bool_)))
+                          for st, p in combos for c, q in opts]
+            val = out[idx]
+            for st, pred in combos:
+                u = update[tuple(i - c for i, c in zip(idx, st))]
+                val = u if pred is None else self.select(pred, u, val, dtype)
+            out[idx] = val
+        return out
+
+    def scatter(self, eqn, ins):
+        """``x.at[i].set(v)``: one scatter index vector, no batching dims (what ``delays.write`` emits)."""
+        operand, indices, updates = ins
+        dn = eqn.params["dimension_numbers"]
+        if eqn.primitive.name != "scatter" or dn.operand_batching_dims or indices.ndim != 1:
+            raise NotImplementedError(f"lanes: {eqn.primitive.name} with {dn} and indices {indices.shape}")
+        # the update's window, with the inserted (size-1) operand dims put back
+        window_shape = []
+        it = iter(updates.shape)
+        for ax in range(operand.ndim):
+            window_shape.append(1 if ax in dn.inserted_window_dims else next(it))
+        update = updates.reshape(window_shape)
+        starts = [np.asarray(0, np.int32)[()]] * operand.ndim
+        for k, ax in enumerate(dn.scatter_dims_to_operand_dims):
+            starts[ax] = indices[k]
+        # FILL_OR_DROP (jnp's default for .at[].set) drops a window out of range; CLIP clamps it
+        clamp = str(eqn.params["mode"]).endswith("CLIP")
+        return [self._update_windows(operand, update, starts, eqn.outvars[0].aval.dtype, clamp)]
+
+    # -- the jaxpr -------------------------------------------------------------------------------
+    def eval(self, jaxpr: jcore.Jaxpr, consts: Sequence[Any], args: Sequence[np.ndarray]) -> list[np.ndarray]:
+        env: dict = {}
+
+        def read(v):
+            if isinstance(v, jcore.Literal):
+                return const_array(v.val, v.aval.dtype)
+            return env[v]
+
+        for v, c in zip(jaxpr.constvars, consts):
+            env[v] = c if (isinstance(c, np.ndarray) and c.dtype == object) else const_array(c)
+        for v, a in zip(jaxpr.invars, args):
+            env[v] = a
+        for eqn in jaxpr.eqns:
+            outs = self.eqn(eqn, [read(v) for v in eqn.invars])
+            for v, o in zip(eqn.outvars, outs):
+                if not isinstance(v, jcore.DropVar):
+                    if o.shape != tuple(v.aval.shape):
+                        raise AssertionError(f"lanes: {eqn.primitive.name} gave shape {o.shape}, not {v.aval.shape}")
+                    env[v] = o
+        return [read(v) for v in jaxpr.outvars]
+
+    def eqn(self, eqn, ins):
+        name = eqn.primitive.name
+        p = eqn.params
+        out_shape = tuple(eqn.outvars[0].aval.shape) if eqn.outvars else ()
+        if name in ELEMENTWISE:
+            return self.elementwise(eqn, ins)
+        if name in ("jit", "pjit", "closed_call", "core_call", "remat", "checkpoint"):
+            sub = p.get("jaxpr") or p.get("call_jaxpr")
+            return self._closed(sub, ins)
+        if name in ("custom_jvp_call", "custom_vjp_call", "custom_vjp_call_jaxpr"):
+            sub = p.get("call_jaxpr") or p.get("fun_jaxpr")
+            return self._closed(sub, ins)
+        if name in REDUCTIONS:
+            return [self._reduce(REDUCTIONS[name], ins[0], p["axes"], eqn.outvars[0].aval.dtype)]
+        if name == "broadcast_in_dim":
+            a = ins[0]
+            shape = [1] * len(out_shape)
+            for i, d in enumerate(p["broadcast_dimensions"]):
+                shape[d] = a.shape[i]
+            return [np.array(np.broadcast_to(a.reshape(shape), out_shape))]
+        if name in ("squeeze", "reshape", "expand_dims"):
+            if name == "reshape" and p.get("dimensions") not in (None, ()):
+                raise NotImplementedError("lanes: reshape with dimensions")
+            return [ins[0].reshape(out_shape)]
+        if name == "slice":
+            strides = p["strides"] or (1,) * ins[0].ndim
+            return [ins[0][tuple(slice(a, b, s) for a, b, s in zip(p["start_indices"], p["limit_indices"], strides))]]
+        if name == "concatenate":
+            return [np.concatenate(ins, axis=p["dimension"])]
+        if name == "stack":
+            return [np.stack(ins, axis=p["axis"])]
+        if name == "rev":
+            return [np.flip(ins[0], axis=tuple(p["dimensions"]))]
+        if name == "transpose":
+            return [np.transpose(ins[0], p["permutation"])]
+        if name == "iota":
+            a = np.arange(p["shape"][p["dimension"]], dtype=p["dtype"])
+            shape = [1] * len(p["shape"])
+            shape[p["dimension"]] = a.size
+            return [const_array(np.broadcast_to(a.reshape(shape), p["shape"]))]
+        if name == "pad":
+            return [self._pad(ins[0], ins[1][()], p["padding_config"])]
+        if name == "dynamic_slice":
+            return self.dynamic_slice(eqn, ins)
+        if name == "dynamic_update_slice":
+            return self.dynamic_update_slice(eqn, ins)
+        if name.startswith("scatter"):
+            return self.scatter(eqn, ins)
+        if name == "dot_general":
+            return [self._dot(ins[0], ins[1], p["dimension_numbers"], eqn.outvars[0].aval.dtype)]
+        raise NotImplementedError(f"lanes: primitive '{name}' is not supported in the fused kernel")
+
+    def _closed(self, closed, ins):
+        if isinstance(closed, jcore.ClosedJaxpr):
+            return self.eval(closed.jaxpr, [const_array(c) for c in closed.consts], ins)
+        return self.eval(closed, [], ins)
+
+    def _reduce(self, op: str, a, axes, dtype):
+        keep = [ax for ax in range(a.ndim) if ax not in axes]
+        moved = np.transpose(a, keep + list(axes))
+        flat = moved.reshape(moved.shape[:len(keep)] + (-1,))
+        out = np.empty(flat.shape[:-1], object)
+        for idx in np.ndindex(out.shape):
+            acc = flat[idx + (0,)]
+            for k in range(1, flat.shape[-1]):
+                acc = self.binop(op, acc, flat[idx + (k,)], dtype)
+            out[idx] = acc
+        return out
+
+    def _pad(self, a, value, config):
+        out = a
+        for ax, (lo, hi, interior) in enumerate(config):
+            n = out.shape[ax]
+            size = lo + hi + n + max(n - 1, 0) * interior
+            shape = list(out.shape)
+            shape[ax] = max(size, 0)
+            new = np.empty(shape, object)
+            new[...] = value
+            for k in range(n):
+                dest = lo + k * (interior + 1)
+                if 0 <= dest < size:
+                    src = [slice(None)] * out.ndim
+                    dst = [slice(None)] * out.ndim
+                    src[ax], dst[ax] = k, dest
+                    new[tuple(dst)] = out[tuple(src)]
+            out = new
+        return out
+
+    def _dot(self, a, b, dimension_numbers, dtype):
+        (ca, cb), (ba, bb) = dimension_numbers
+        fa = [d for d in range(a.ndim) if d not in ca and d not in ba]
+        fb = [d for d in range(b.ndim) if d not in cb and d not in bb]
+        A = np.transpose(a, list(ba) + fa + list(ca))
+        B = np.transpose(b, list(bb) + fb + list(cb))
+        nb, nfa, nfb = len(ba), len(fa), len(fb)
+        kshape = A.shape[nb + nfa:]
+        out_shape = A.shape[:nb] + A.shape[nb:nb + nfa] + B.shape[nb:nb + nfb]
+        out = np.empty(out_shape, object)
+        for idx in np.ndindex(out_shape):
+            bi, ai, bj = idx[:nb], idx[nb:nb + nfa], idx[nb + nfa:]
+            acc = None
+            for k in np.ndindex(kshape):
+                term = self.binop("mul", A[bi + ai + k], B[bi + bj + k], dtype)
+                acc = term if acc is None else self.binop("add", acc, term, dtype)
+            out[idx] = acc if acc is not None else np.asarray(0, dtype)[()]
+        return out
+
+
+def trace(fn: Callable, *example) -> tuple[jcore.ClosedJaxpr, Any]:
+    """The closed jaxpr of the one-case function ``fn`` at the (one-case) example arguments, and the
+    output tree."""
+    closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*example)
+    return closed, jax.tree_util.tree_structure(out_shape)
+
+
+def to_lanes(tree, leaf_fn: Callable[[Any, tuple], np.ndarray]) -> list[np.ndarray]:
+    """The leaves of a one-case pytree (shapes as avals) as lane arrays, ``leaf_fn(leaf, shape)`` each."""
+    return [leaf_fn(x, tuple(np.shape(x))) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def run(closed: jcore.ClosedJaxpr, args: Sequence[np.ndarray], lanes: int) -> list[np.ndarray]:
+    """Evaluate the one-case jaxpr ``closed`` on lane arrays ``args`` (one per flat input, each of the
+    input's one-case shape, elements (lanes,) vectors or constants): the outputs as lane arrays."""
+    return _Interp(lanes).eval(closed.jaxpr, [const_array(c) for c in closed.consts], list(args))
+
+
+def from_batch(x: jax.Array) -> np.ndarray:
+    """A batched leaf (lanes, *shape) as a lane array of (lanes,) vectors (outside a kernel: tests)."""
+    shape = x.shape[1:]
+    out = np.empty(shape, object)
+    for idx in np.ndindex(shape):
+        out[idx] = x[(slice(None),) + idx]
+    return out
+
+
+def to_batch(a: np.ndarray, lanes: int, dtype) -> jax.Array:
+    """A lane array back to a batched leaf (lanes, *shape) of ``dtype``."""
+    if a.size == 0:
+        return jnp.zeros((lanes,) + a.shape, dtype)
+    flat = [vector(e, lanes, dtype) for e in a.reshape(-1)]
+    return jnp.stack(flat, axis=-1).reshape((lanes,) + a.shape)

@@ -1,0 +1,154 @@
+"""The fused backend: the lane interpreter (``engine.lanes``) and the Pallas chunk (``engine.kernel``).
+
+The interpreter runs a one-case function's jaxpr on (lanes,) vectors; it must compute what ``vmap``
+of the function computes, primitive by primitive (small functions, with data-dependent indices) and
+for the walker's whole step. The Pallas chunk (interpret mode on the CPU) must equal the XLA chunk
+over a second of walking with pushes in all four reset modes.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from mjx_walker.config import walker_config as config
+from mjx_walker.config.walker_config import ConfigError
+from mjx_walker.engine import lanes
+from mjx_walker.engine.chunk import Recorder, lean_sample, make_chunk
+from mjx_walker.engine.kernel import block_size, make_fused_chunk
+from mjx_walker.engine.loop import batch, init_batch
+from mjx_walker.model import walker
+
+FAST = {"sim.dynamics": "planar", "sim.dt_s": 0.001, "sim.contact_damping": "implicit"}
+
+
+def lane_eval(fn, *batched):
+    """``fn`` (one case) on batched arguments through the lane interpreter, eagerly (no compile)."""
+    case = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), batched)
+    closed, tree = lanes.trace(fn, *case)
+    n = jax.tree_util.tree_leaves(batched)[0].shape[0]
+    outs = lanes.run(closed, [lanes.from_batch(jnp.asarray(x)) for x in jax.tree_util.tree_leaves(batched)], n)
+    shapes = jax.eval_shape(jax.vmap(fn), *batched)
+    return jax.tree_util.tree_unflatten(tree, [lanes.to_batch(o, n, s.dtype)
+                                               for o, s in zip(outs, jax.tree_util.tree_leaves(shapes))])
+
+
+def assert_trees_equal(a, b, atol=0.0):
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(a)[0], jax.tree_util.tree_leaves(b)):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.shape == y.shape and x.dtype == y.dtype, (jax.tree_util.keystr(path), x.shape, y.shape)
+        if np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_allclose(x, y, rtol=0, atol=atol, err_msg=jax.tree_util.keystr(path))
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=jax.tree_util.keystr(path))
+
+
+def _mixed(x, m, i, buf):
+    """A one-case function using every kind of primitive the step uses, and data-dependent indices."""
+    y = jnp.stack([jnp.sin(x[0]) * x[1], jnp.cos(x[2]) - x[0], jnp.sqrt(jnp.abs(x[1])) + 1.0])
+    z = jnp.concatenate([y, x[::-1], jnp.pad(x[:2], (1, 2))])
+    red = jnp.sum(z) + jnp.max(z) - jnp.min(x)
+    mat = m @ x + jnp.einsum("ij,ij->i", m, m)
+    flag = (jnp.arange(3) == i) & jnp.isfinite(x)
+    sel = jnp.where(flag, x, -x).astype(jnp.float32).astype(x.dtype)
+    k = i % 5
+    window = jax.lax.dynamic_slice(buf, (k, jnp.int32(0)), (2, 3))
+    buf2 = buf.at[i].set(x * 2.0)  # scatter (dropped when i is out of range)
+    buf3 = jax.lax.dynamic_update_slice(buf, y[None, :], (i, jnp.int32(0)))  # clamped
+    ints = (i * 7 + 3) // 2 - jnp.sign(x[0]).astype(jnp.int32)
+    return dict(red=red, mat=mat.T, sel=sel, window=window, buf2=buf2, buf3=buf3, ints=ints,
+                tanh=jnp.tanh(z[:9]).reshape(3, 3), bits=jnp.any(flag) | (red > 0))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), shift=st.integers(-7, 9))
+def test_lanes_equal_vmap_on_every_primitive_kind(seed, shift):
+    rng = np.random.default_rng(seed)
+    n = 5
+    x = rng.normal(size=(n, 3))
+    m = rng.normal(size=(n, 3, 3))
+    i = (np.arange(n) + shift).astype(np.int32)  # indices in and out of range
+    buf = rng.normal(size=(n, 6, 3))
+    ref = jax.jit(jax.vmap(_mixed))(x, m, i, buf)
+    got = lane_eval(_mixed, x, m, i, buf)
+    assert_trees_equal(ref, got, atol=1e-12)
+
+
+def test_lanes_name_a_primitive_they_do_not_know():
+    with pytest.raises(NotImplementedError, match="cumsum"):
+        lane_eval(lambda x: jnp.cumsum(x), np.ones((3, 4)))
+
+
+def test_lanes_fold_constants_on_the_host():
+    """An operation on constants only emits no vector operation: the result is a host scalar."""
+    closed, _ = lanes.trace(lambda x: x + jnp.cos(jnp.float64(0.5)) * 2.0, jax.ShapeDtypeStruct((), jnp.float64))
+    seen = []
+
+    class Spy(lanes._Interp):
+        def apply(self, prim, params, elems, dtype):
+            out = super().apply(prim, params, elems, dtype)
+            seen.append((prim.name, lanes.is_const(out)))
+            return out
+
+    (out,) = Spy(4).eval(closed.jaxpr, [], [lanes.from_batch(jnp.arange(4.0))])
+    assert ("cos", True) in seen and ("mul", True) in seen and ("add", False) in seen
+    np.testing.assert_allclose(np.asarray(out[()]), np.arange(4.0) + 2 * np.cos(0.5))
+
+
+def _cases(cfg, w, n, push_s=0.3):
+    """n cases: the four reset modes in turn, pushes from -150 to +150 N for 0.1 s at ``push_s``."""
+    p1 = walker.params_from_config(cfg, xp=np)
+    p = batch([p1] * n)
+    k = np.arange(n)
+    p = p.replace(reset_mode=(k % 4).astype(np.int32), push_force=np.linspace(-150, 150, n),
+                  push_start=np.full(n, int(round(push_s / w.dt)), np.int32),
+                  push_steps=np.full(n, int(round(0.1 / w.dt)), np.int32))
+    return p, init_batch(w, p)
+
+
+def test_pallas_backend_needs_the_planar_dynamics():
+    with pytest.raises(ConfigError, match="sim.backend"):
+        config.load_config(None, {"sim.backend": "pallas"})
+    cfg = config.load_config(None, dict(FAST, **{"sim.backend": "pallas"}))
+    assert walker.make_walker(cfg).backend == "pallas"
+    with pytest.raises(ValueError, match="planar"):
+        make_fused_chunk(walker.make_walker(config.load_config(None)), 10)
+
+
+def test_block_size_is_a_power_of_two_from_a_warp():
+    assert [block_size(n) for n in (1, 32, 33, 100, 128, 5000)] == [32, 32, 64, 128, 128, 128]
+
+
+@pytest.mark.slow
+def test_fused_kernel_equals_the_xla_chunk_over_one_second():
+    """64 cases (pushes of -150..+150 N at 0.3 s, four reset modes), 1 s of walking in one launch, a
+    snapshot after each right heel contact, interpret mode: every leaf equal to float64 rounding."""
+    cfg = config.load_config(None, FAST)
+    w = walker.make_walker(cfg)
+    p, s = _cases(cfg, w, 64)
+    steps = int(round(1.0 / w.dt))
+    ref = jax.jit(make_chunk(w, steps, lags=(0,)))(p, s, (s,))
+    got = jax.jit(make_fused_chunk(w, steps, lags=(0,), block=32))(p, s, (s,))
+    assert_trees_equal(ref, got, atol=1e-8)
+    # both paths were taken: cases that walked the whole second, and pushed cases that fell inside it
+    out, end = np.asarray(ref[0].outcome), np.asarray(ref[0].step)
+    assert (end[out == 0] == steps).all() and (out == 1).sum() >= 4 and (out == 0).sum() >= 32
+
+
+@pytest.mark.slow
+def test_fused_kernel_records_and_stops_blocks_whose_cases_ended():
+    """With a recorder (in-kernel samples) and cases that end early (stop steps inside the chunk; the
+    first block ends entirely): the same records and states as the XLA chunk."""
+    cfg = config.load_config(None, dict(FAST, **{"delays.buffer_ms": 4, "delays.proprioceptive_ms": 4,
+                                                 "ground.mu_static": 0.9, "ground.mu_sliding": 0.8}))
+    w = walker.make_walker(cfg)
+    p, s = _cases(cfg, w, 40, push_s=0.05)
+    p = p.replace(stop_step=np.where(np.arange(40) < 32, 30 + np.arange(40), 10 ** 6).astype(np.int32))
+    rec = Recorder(10, lean_sample)
+    ref = jax.jit(make_chunk(w, 200, rec))(p, s, None)
+    got = jax.jit(make_fused_chunk(w, 200, rec, block=32))(p, s, None)
+    assert_trees_equal(ref, got, atol=1e-9)
+    assert np.asarray(got[0].step)[:32].max() < 70 and np.asarray(got[0].step)[32:].min() == 200
