@@ -225,9 +225,9 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         out_specs = [spec(packed_c[k]) for k in "fi"]
         if recorder is not None:
             for k in "fi":
-                shape = (nblocks, _padded_rows(rec_rows[k]), samples, blk)
+                shape = (nblocks, _padded_rows(rec_rows[k]), _padded_rows(samples), blk)  # power-of-two blocks
                 out_shape.append(jax.ShapeDtypeStruct(shape, fdt if k == "f" else INT))
-                out_specs.append(pl.BlockSpec((None, shape[1], samples, blk), lambda j: (j, 0, 0, 0)))
+                out_specs.append(pl.BlockSpec((None, shape[1], shape[2], blk), lambda j: (j, 0, 0, 0)))
         gpu = jax.devices()[0].platform == "gpu" if interpret is None else not interpret
         kw = {}
         if gpu:
@@ -244,7 +244,7 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         if recorder is not None:
             rec = []
             for lf in rec_lay:
-                a = {"f": res[2], "i": res[3]}[lf.kind][:, lf.row:lf.row + lf.size]  # (nblocks, size, samples, blk)
+                a = {"f": res[2], "i": res[3]}[lf.kind][:, lf.row:lf.row + lf.size, :samples]  # (nblocks, size, samples, blk)
                 a = jnp.transpose(a, (0, 3, 2, 1)).reshape(nblocks * blk, samples, lf.size)[:n]
                 a = a.reshape((n, samples) + lf.shape)
                 rec.append(a.astype(lf.dtype))
