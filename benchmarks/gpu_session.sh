@@ -7,6 +7,8 @@
 #   fig5       sweeps/fig5.toml twice against a fresh compile cache (cold, then warm), the batch-1 step
 #              of the same settings, each run's timeline and the cold-against-warm map comparison
 #   fig5_reference  the paper's map with the reference protocol (mjx-walker sweep fig5_reference)
+#   fused      the fused backend (sim.backend = pallas): agreement with XLA, latency and throughput, raw rows beside
+#              the compiled MuJoCo C baseline (needs numba) and JAX on 16 CPU devices, fig5 cold and warm against XLA
 #   raw        raw steps/s of the planar dynamics at 16,384 / 65,536 cases, MJX on the host CPU with 1 / 4 / 16
 #              forced devices, MuJoCo C in 16 processes (one bench call)
 #   raw_mjx    raw steps/s of MJX's dynamics (the default) at 1 / 16,384 cases
@@ -42,6 +44,20 @@ for target in "$@"; do
       mj findings "$W/fig5_warm"
       unset MJX_WALKER_CACHE_DIR ;;
     fig5_reference) mj sweep fig5_reference --out "$W/fig5_reference" --quiet ;;
+    fused)   # the fused backend: agreement with XLA and us/step at 1 / 4,096 / 65,536 cases; raw rows beside this
+             # host's CPU baselines (0.5 ms explicit: MuJoCo C's dt and ground) and the ratio; fig5 cold and warm
+      run python3 benchmarks/fused_step.py --check-cases 256 --check-steps 1000 --batches 1 4096 65536 --steps 1000 \
+        --out "$W/fused_step.json"
+      mj bench --batches 1 65536 --seconds 1 --mujoco-c 16 --cpu-devices 16 --cpu-batch 1024 --set sim.dynamics=planar \
+        --set sim.backend=pallas --out "$W/bench_raw_pallas_vs_cpu.json" --quiet
+      export MJX_WALKER_CACHE_DIR=$W/xla_fused; rm -rf "$MJX_WALKER_CACHE_DIR"
+      for run_name in cold warm; do
+        mj bench --batches 1 --seconds 1 --mujoco-c 0 $FAST --set sim.backend=pallas --sweep fig5 --sweep-set sim.backend=pallas \
+          --sweep-out "$W/fig5_pallas_$run_name" --out "$W/bench_fig5_pallas_$run_name.json" --quiet
+      done
+      unset MJX_WALKER_CACHE_DIR
+      mj sweep fig5 --out "$W/fig5_xla" --quiet
+      mj compare "$W/fig5_xla" "$W/fig5_pallas_warm" --out "$W/compare_fig5_xla_vs_pallas.json" ;;
     raw) mj bench --batches 16384 65536 --seconds 1 --mujoco-c 16 --cpu-devices 1 4 16 --cpu-batch 256 \
            --set sim.dynamics=planar --out "$W/bench_raw.json" --quiet ;;
     raw_mjx) mj bench --batches 1 16384 --seconds 1 --mujoco-c 0 --out "$W/bench_raw_mjx.json" --quiet ;;
