@@ -37,6 +37,7 @@ def lane_eval(fn, *batched):
 
 
 def assert_trees_equal(a, b, atol=0.0):
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
     for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(a)[0], jax.tree_util.tree_leaves(b)):
         x, y = np.asarray(x), np.asarray(y)
         assert x.shape == y.shape and x.dtype == y.dtype, (jax.tree_util.keystr(path), x.shape, y.shape)
@@ -59,7 +60,16 @@ def _mixed(x, m, i, buf):
     buf2 = buf.at[i].set(x * 2.0)  # scatter (dropped when i is out of range)
     buf3 = jax.lax.dynamic_update_slice(buf, y[None, :], (i, jnp.int32(0)))  # clamped
     ints = (i * 7 + 3) // 2 - jnp.sign(x[0]).astype(jnp.int32)
-    return dict(red=red, mat=mat.T, sel=sel, window=window, buf2=buf2, buf3=buf3, ints=ints,
+    clip = buf.at[i].set(x * 3.0, mode="clip")  # scatter, the index clamped
+    padded = jax.lax.pad(x, x[1], [(2, -1, 1)])  # a traced padding value, interior and negative padding
+    wide = jax.lax.dot_general(m.astype(jnp.float32), x.astype(jnp.float32), (((1,), (0,)), ((), ())),
+                               preferred_element_type=jnp.float64)
+    empty = jnp.sum(x[:0]) + jnp.max(x[:0], initial=-1.0)
+    special = jnp.stack([jnp.sign(x[0] * jnp.inf), jnp.isfinite(x[1] / 0.0).astype(x.dtype),
+                         jnp.maximum(jnp.where(i > 2, jnp.nan, x[2]), 0.0), jnp.minimum(x[0], jnp.where(i > 3, jnp.nan, 0.5))])
+    picked = jax.lax.select_n(jnp.clip(i, 0, 2), x[0], x[1], x[2])
+    return dict(red=red, mat=mat.T, sel=sel, window=window, buf2=buf2, buf3=buf3, ints=ints, clip=clip,
+                padded=padded, wide=wide, empty=empty, special=special, picked=picked,
                 tanh=jnp.tanh(z[:9]).reshape(3, 3), bits=jnp.any(flag) | (red > 0))
 
 

@@ -33,7 +33,7 @@ import numpy as np
 from jax.experimental import pallas as pl
 
 from mjx_walker.engine import lanes
-from mjx_walker.engine.chunk import Recorder, case_step
+from mjx_walker.engine.chunk import Recorder, case_step, make_chunk
 from mjx_walker.model import walker
 from mjx_walker.model.state import done as done_fn
 
@@ -60,6 +60,8 @@ def _layout(leaves, float_dtype) -> tuple[list[_Leaf], dict]:
     out = []
     for x in leaves:
         kind = "f" if jnp.issubdtype(x.dtype, jnp.floating) else "i"
+        if kind == "i" and np.dtype(x.dtype).itemsize > 4:
+            raise ValueError(f"a {x.dtype} leaf: the fused kernel packs integers as int32")
         shape = tuple(x.shape[1:])
         out.append(_Leaf(kind, rows[kind], shape, x.dtype))
         rows[kind] += out[-1].size
@@ -154,8 +156,13 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         raise ValueError(f"chunk of {chunk_steps} steps is not a multiple of the record interval {recorder.every}")
     one = case_step(w, tuple(lags))
 
+    if block is not None and (block < 1 or block & (block - 1)):
+        raise ValueError(f"block = {block}: must be a power of two (Triton's block dimensions are)")
+
     def chunk(p, s, snap):
         n = int(s.step.shape[0])
+        if n == 0:  # no case: no kernel (the XLA chunk handles empty arrays)
+            return make_chunk(w, chunk_steps, recorder, tuple(lags))(p, s, snap)
         blk = block or block_size(n)
         total = -(-n // blk) * blk
         case = lambda t: jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), t)

@@ -65,9 +65,9 @@ def _shortcut(name: str, elems, dtype):
     """The result of an element-wise operation with a neutral or absorbing constant operand, without the
     operation (None: no shortcut): x * 1, x + 0, x - 0, x / 1, select with a constant predicate, and / or
     with a constant flag; x * 0 is 0. The walker's formulas multiply by many constant 0/1 masks (Jacobian
-    columns of dofs that do not move a point, sign vectors): a third of the step's operations. All are exact
-    for finite x; only a non-finite x * 0 differs (0, not NaN), which the outcome rules see anyway in qpos
-    or qvel as unstable."""
+    columns of dofs that do not move a point, sign vectors): about half of the step's operations. For finite
+    x the results are exact up to the sign of a zero (x * 0 is +0 also for x < 0, and -0 + 0 stays -0); a
+    non-finite x * 0 is 0, not NaN (a NaN state is still flagged: the outcome rules test qpos and qvel)."""
     def val(e):
         return np.asarray(e).item() if is_const(e) else None
 
@@ -117,9 +117,19 @@ def _sign(it, x):
     """sign(x) as selects: +1 above 0, -1 below, x itself otherwise (keeps +-0 and NaN, as lax.sign)."""
     dt = x.dtype
     one, zero = np.asarray(1, dt)[()], np.asarray(0, dt)[()]
+    if jnp.issubdtype(dt, jnp.unsignedinteger):
+        return it.select(it.binop("gt", x, zero, np.bool_), one, zero, dt)
     neg = it.select(it.binop("lt", x, zero, np.bool_), np.asarray(-1, dt)[()], x if jnp.issubdtype(dt, jnp.floating)
                     else zero, dt)
     return it.select(it.binop("gt", x, zero, np.bool_), one, neg, dt)
+
+
+def _lowest(dtype):
+    return -np.inf if jnp.issubdtype(dtype, jnp.floating) else np.iinfo(dtype).min
+
+
+def _highest(dtype):
+    return np.inf if jnp.issubdtype(dtype, jnp.floating) else np.iinfo(dtype).max
 
 
 _REWRITES = {"is_finite": _is_finite, "sign": _sign}
@@ -140,6 +150,19 @@ class _Interp:
         if short is not None:
             return short
         vecs = [vector(e, self.lanes, np.asarray(e).dtype if is_const(e) else e.dtype) for e in elems]
+        if prim.name in ("max", "min") and jnp.issubdtype(dtype, jnp.floating):
+            # Triton lowers a float max / min to maxnum / minnum, which drop a NaN operand; XLA's propagate
+            # it. Keep XLA's: where either is NaN, their sum (NaN).
+            x, y = vecs
+            nan = jax.lax.ne_p.bind(x, x) | jax.lax.ne_p.bind(y, y)
+            return jax.lax.select_n_p.bind(nan, prim.bind(x, y), x + y)
+        if prim.name == "select_n" and (len(vecs) > 3 or vecs[0].dtype != jnp.bool_):
+            # an integer case index (or more than two cases) as two-way selects on bool predicates
+            which, cases = vecs[0], vecs[1:]
+            out = cases[0]
+            for k in range(1, len(cases)):
+                out = jax.lax.select_n_p.bind(which == k, out, cases[k])
+            return out
         return prim.bind(*vecs, **params)
 
     def elementwise(self, eqn, ins):
@@ -336,6 +359,11 @@ class _Interp:
         moved = np.transpose(a, keep + list(axes))
         flat = moved.reshape(moved.shape[:len(keep)] + (-1,))
         out = np.empty(flat.shape[:-1], object)
+        if flat.shape[-1] == 0:  # an empty reduction is the operation's identity
+            ident = {"add": 0, "mul": 1, "max": _lowest(dtype), "min": _highest(dtype), "and": True, "or": False}[op]
+            for idx in np.ndindex(out.shape):
+                out[idx] = np.asarray(ident).astype(dtype)[()]
+            return out
         for idx in np.ndindex(out.shape):
             acc = flat[idx + (0,)]
             for k in range(1, flat.shape[-1]):
@@ -351,7 +379,8 @@ class _Interp:
             shape = list(out.shape)
             shape[ax] = max(size, 0)
             new = np.empty(shape, object)
-            new[...] = value
+            for pos in np.ndindex(new.shape):  # element by element: the value may be a vector
+                new[pos] = value
             for k in range(n):
                 dest = lo + k * (interior + 1)
                 if 0 <= dest < size:
@@ -361,6 +390,12 @@ class _Interp:
                     new[tuple(dst)] = out[tuple(src)]
             out = new
         return out
+
+    @staticmethod
+    def _cast(e, dtype):
+        if is_const(e):
+            return np.asarray(e).astype(dtype)[()]
+        return e if e.dtype == dtype else e.astype(dtype)
 
     def _dot(self, a, b, dimension_numbers, dtype):
         (ca, cb), (ba, bb) = dimension_numbers
@@ -376,7 +411,7 @@ class _Interp:
             bi, ai, bj = idx[:nb], idx[nb:nb + nfa], idx[nb + nfa:]
             acc = None
             for k in np.ndindex(kshape):
-                term = self.binop("mul", A[bi + ai + k], B[bi + bj + k], dtype)
+                term = self.binop("mul", self._cast(A[bi + ai + k], dtype), self._cast(B[bi + bj + k], dtype), dtype)
                 acc = term if acc is None else self.binop("add", acc, term, dtype)
             out[idx] = acc if acc is not None else np.asarray(0, dtype)[()]
         return out
