@@ -186,14 +186,20 @@ def test_findings_follow_their_definitions():
     assert "walkers where it holds (of 1 judged)" in findings.markdown([row])
 
 
-def test_mujoco_c_baseline_steps_the_same_model_as_mjx():
-    """The baseline (MuJoCo C + the same equations in numpy) follows the MJX step to round-off over
-    2 s, pushes and phase resets included."""
-    cfg = config.load_config(DEFAULT)
+def _pushed_case(overrides=None):
+    """(cfg, walker, p, s) of the default walker from its start, both resets from 0.5 s, -60 N at 0.75 s
+    for 0.1 s (numpy, one case): what the MuJoCo C baselines are checked on."""
+    cfg = config.load_config(DEFAULT, overrides)
     w = walker.make_walker(cfg)
     p = walker.params_from_config(cfg, reset="both", reset_start_s=0.5, xp=np)
     p = p.replace(push_force=np.asarray(-60.0), push_start=np.int32(1500), push_steps=np.int32(200))
-    s = jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
+    return cfg, w, p, jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
+
+
+def test_mujoco_c_baseline_steps_the_same_model_as_mjx():
+    """The baseline (MuJoCo C + the same equations in numpy) follows the MJX step to round-off over
+    2 s, pushes and phase resets included."""
+    cfg, w, p, s = _pushed_case()
     c = baseline.run(baseline.from_state(cfg, p, s), 4000)
     from mjx_walker.model.step import step
 
@@ -213,11 +219,7 @@ def test_compiled_mujoco_c_baseline_equals_the_numpy_baseline(ground):
     pytest.importorskip("numba")
     from mjx_walker.experiments import baseline_numba
 
-    cfg = config.load_config(DEFAULT, ground)
-    w = walker.make_walker(cfg)
-    p = walker.params_from_config(cfg, reset="both", reset_start_s=0.5, xp=np)
-    p = p.replace(push_force=np.asarray(-60.0), push_start=np.int32(1500), push_steps=np.int32(200))
-    s = jax.device_get(walker.init_state(w, jax.tree_util.tree_map(np.asarray, p)))
+    cfg, _, p, s = _pushed_case(ground)
     ref = baseline.run(baseline.from_state(cfg, p, s), 4000)
     c = baseline_numba.Case(cfg, p, s)
     assert c.run(4000) == ref.step == 4000 or ref.outcome != Outcome.WALKING

@@ -54,7 +54,7 @@ class _Leaf:
         return int(np.prod(self.shape, dtype=int))
 
 
-def _layout(leaves, float_dtype) -> tuple[list[_Leaf], dict]:
+def _layout(leaves) -> tuple[list[_Leaf], dict]:
     """Row layout of batched leaves (cases, *shape): floats in 'f', everything else in 'i' (int32)."""
     rows = {"f": 0, "i": 0}
     out = []
@@ -144,12 +144,11 @@ def block_size(cases: int, limit: int = 128) -> int:
 
 
 def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
-                     lags: tuple[int, ...] = (), block: int | None = None, interpret: bool | None = None,
-                     num_warps: int | None = None, early_exit: bool = True):
+                     lags: tuple[int, ...] = (), block: int | None = None, interpret: bool | None = None):
     """``(p, s, snap) -> (s, snap, records)``: ``make_chunk``'s chunk as one Pallas kernel (module doc).
 
     ``block``: cases per program (None: :func:`block_size`); ``interpret``: Pallas interpret mode (None:
-    on a CPU); ``early_exit``: a block whose cases have all ended stops stepping."""
+    on a CPU)."""
     if w.planar is None:
         raise ValueError("the fused kernel needs sim.dynamics = 'planar' (MJX's own dynamics are not fused)")
     if recorder is not None and chunk_steps % recorder.every:
@@ -164,25 +163,24 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         if n == 0:  # no case: no kernel (the XLA chunk handles empty arrays)
             return make_chunk(w, chunk_steps, recorder, tuple(lags))(p, s, snap)
         blk = block or block_size(n)
-        total = -(-n // blk) * blk
+        nblocks = -(-n // blk)
         case = lambda t: jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), t)
         carry_in = (s, snap)
-        closed, out_tree = lanes.trace(one, case(p), *case(carry_in))
+        closed, _ = lanes.trace(one, case(p), *case(carry_in))
         stop_closed, _ = lanes.trace(done_fn, case(p), case(s))
         p_leaves = jax.tree_util.tree_leaves(p)
         c_leaves, c_tree = jax.tree_util.tree_flatten(carry_in)
         fdt = next((x.dtype for x in c_leaves if jnp.issubdtype(x.dtype, jnp.floating)), jnp.float32)
-        p_lay, p_rows = _layout(p_leaves, fdt)
-        c_lay, c_rows = _layout(c_leaves, fdt)
+        p_lay, p_rows = _layout(p_leaves)
+        c_lay, c_rows = _layout(c_leaves)
         n_s = len(jax.tree_util.tree_leaves(s))
         rec_closed = rec_lay = rec_tree = None
         samples = 0
         if recorder is not None:
             samples = chunk_steps // recorder.every
             rec_closed, rec_tree = lanes.trace(lambda q, x: recorder.fn(w, q, x), case(p), case(s))
-            rec_shapes = jax.eval_shape(lambda q, x: recorder.fn(w, q, x), case(p), case(s))
-            rec_leaves = [jax.ShapeDtypeStruct((1,) + x.shape, x.dtype) for x in jax.tree_util.tree_leaves(rec_shapes)]
-            rec_lay, rec_rows = _layout(rec_leaves, fdt)
+            # the recorded leaves' layout, from the traced outputs (a batch of one, as _layout reads)
+            rec_lay, rec_rows = _layout([jax.ShapeDtypeStruct((1,) + a.shape, a.dtype) for a in rec_closed.out_avals])
 
         def kernel(pf, pi, cf, ci, *outs):
             of, oi = outs[0], outs[1]
@@ -195,9 +193,7 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
                 return _flat(new, c_lay, blk)
 
             def steps(k, flat):
-                if not early_exit:
-                    return jax.lax.fori_loop(0, k, lambda _, f: tuple(advance(list(f))), tuple(flat))
-
+                """Up to k steps; a block whose cases have all ended stops (the step freezes them anyway)."""
                 def cond(c):
                     i, f = c
                     s_arr = _unflat(list(f), c_lay)[:n_s]
@@ -224,7 +220,6 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
                 state = jax.lax.fori_loop(0, samples, sample, tuple(state))
             _store({"f": of, "i": oi}, list(state), c_lay)
 
-        nblocks = total // blk
         packed_p = {k: _pack(p_leaves, p_lay, p_rows[k], k, fdt if k == "f" else INT, blk, nblocks) for k in "fi"}
         packed_c = {k: _pack(c_leaves, c_lay, c_rows[k], k, fdt if k == "f" else INT, blk, nblocks) for k in "fi"}
         spec = lambda a: pl.BlockSpec((None, a.shape[1], blk), lambda j: (j, 0, 0))
@@ -239,7 +234,7 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         kw = {}
         if gpu:
             from jax.experimental.pallas import triton as pltriton
-            kw["compiler_params"] = pltriton.CompilerParams(num_warps=num_warps or max(1, blk // 32), num_stages=1)
+            kw["compiler_params"] = pltriton.CompilerParams(num_warps=max(1, blk // 32), num_stages=1)
         call = pl.pallas_call(kernel, out_shape=tuple(out_shape), grid=(nblocks,),
                               in_specs=[spec(packed_p["f"]), spec(packed_p["i"]), spec(packed_c["f"]),
                                         spec(packed_c["i"])],

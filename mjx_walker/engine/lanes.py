@@ -213,17 +213,19 @@ class _Interp:
         per_axis = [self.candidates(s, operand.shape[ax] - sizes[ax]) for ax, s in enumerate(starts)]
         return [self._select_windows(operand, per_axis, sizes, dtype)]
 
-    def _select_windows(self, operand, per_axis, sizes, dtype):
-        """The window of ``sizes`` at the start given per axis by candidates: a select chain over the
-        combinations (one axis dynamic in practice: a ring buffer's slot)."""
+    def _combine(self, per_axis):
+        """[(start per axis, predicate)] over every combination of the axes' candidates, the predicates
+        and-ed (None: always; one axis is dynamic in practice, a ring buffer's slot)."""
         combos = [((), None)]
         for cands in per_axis:
-            new = []
-            for starts, pred in combos:
-                for c, q in cands:
-                    both = q if pred is None else (pred if q is None else self.binop("and", pred, q, np.bool_))
-                    new.append((starts + (c,), both))
-            combos = new
+            combos = [(st + (c,), q if p is None else (p if q is None else self.binop("and", p, q, np.bool_)))
+                      for st, p in combos for c, q in cands]
+        return combos
+
+    def _select_windows(self, operand, per_axis, sizes, dtype):
+        """The window of ``sizes`` at the start given per axis by candidates: a select chain over the
+        combinations."""
+        combos = self._combine(per_axis)
         window = lambda st: operand[tuple(slice(c, c + n) for c, n in zip(st, sizes))]
         out = window(combos[-1][0]).copy()
         for starts, pred in reversed(combos[:-1]):
@@ -245,12 +247,8 @@ class _Interp:
             parts = [[(c, q) for c, q in cands if c <= idx[ax] < c + update.shape[ax]] for ax, cands in enumerate(per_axis)]
             if not all(parts):
                 continue
-            combos = [((), None)]
-            for opts in parts:
-                combos = [(st + (c,), q if p is None else (p if q is None else self.binop("and", p, q, np.bool_)))
-                          for st, p in combos for c, q in opts]
             val = out[idx]
-            for st, pred in combos:
+            for st, pred in self._combine(parts):
                 u = update[tuple(i - c for i, c in zip(idx, st))]
                 val = u if pred is None else self.select(pred, u, val, dtype)
             out[idx] = val
@@ -284,8 +282,8 @@ class _Interp:
                 return const_array(v.val, v.aval.dtype)
             return env[v]
 
-        for v, c in zip(jaxpr.constvars, consts):
-            env[v] = c if (isinstance(c, np.ndarray) and c.dtype == object) else const_array(c)
+        for v, c in zip(jaxpr.constvars, consts):  # lane arrays already (run, _closed)
+            env[v] = c
         for v, a in zip(jaxpr.invars, args):
             env[v] = a
         for eqn in jaxpr.eqns:
@@ -422,11 +420,6 @@ def trace(fn: Callable, *example) -> tuple[jcore.ClosedJaxpr, Any]:
     output tree."""
     closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*example)
     return closed, jax.tree_util.tree_structure(out_shape)
-
-
-def to_lanes(tree, leaf_fn: Callable[[Any, tuple], np.ndarray]) -> list[np.ndarray]:
-    """The leaves of a one-case pytree (shapes as avals) as lane arrays, ``leaf_fn(leaf, shape)`` each."""
-    return [leaf_fn(x, tuple(np.shape(x))) for x in jax.tree_util.tree_leaves(tree)]
 
 
 def run(closed: jcore.ClosedJaxpr, args: Sequence[np.ndarray], lanes: int) -> list[np.ndarray]:

@@ -53,10 +53,15 @@ class CCase:
     n_hc: int = 0
 
 
-def from_state(cfg: WalkerConfig, p, s) -> CCase:
-    """A C case at the state ``s`` of one MJX case (numpy arrays; e.g. a sweep's steady state)."""
+def refuse_unsupported(p) -> None:
+    """ValueError where a case needs what the MuJoCo C baselines do not model: delays, activation dynamics."""
     if int(p.delay_prop) or int(p.delay_contact) or int(p.delay_motor) or float(p.act_dynamics):
         raise ValueError("the MuJoCo C baseline has no delays or activation dynamics")
+
+
+def from_state(cfg: WalkerConfig, p, s) -> CCase:
+    """A C case at the state ``s`` of one MJX case (numpy arrays; e.g. a sweep's steady state)."""
+    refuse_unsupported(p)
     m, idx = body.build(cfg)
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(s.qpos, np.float64)
@@ -152,14 +157,16 @@ def _worker(args):
             "outcome_step": c.outcome_step}
 
 
-def throughput(cfg: WalkerConfig, cases: list, steps: int, processes: int | None = None) -> dict:
+def throughput(cfg: WalkerConfig, cases: list, steps: int, processes: int | None = None, worker=None) -> dict:
     """Run ``cases`` ((p, s) pairs of numpy single-case params and states) for up to ``steps`` steps each,
-    one process per core (``processes``: default all cores); total steps per second of wall time."""
+    one process per core (``processes``: default all cores); total steps per second of wall time.
+    ``worker``: a module-level ``(cfg, p, s, steps) -> {steps, wall_s, outcome, outcome_step}`` (default:
+    this module's, the controller in numpy; ``baseline_numba`` passes its compiled one)."""
     n = processes or os.cpu_count() or 1
     ctx = mp.get_context("spawn")  # no inherited JAX/XLA threads in the workers
     t0 = time.perf_counter()
     with ctx.Pool(n) as pool:
-        out = pool.map(_worker, [(cfg, p, s, steps) for p, s in cases], chunksize=1)
+        out = pool.map(worker or _worker, [(cfg, p, s, steps) for p, s in cases], chunksize=1)
     wall = time.perf_counter() - t0
     total = sum(o["steps"] for o in out)
     rates = [o["steps"] / o["wall_s"] for o in out]

@@ -19,7 +19,6 @@ from __future__ import annotations
 import ctypes
 import glob
 import math
-import multiprocessing as mp
 import os
 import time
 
@@ -27,6 +26,7 @@ import mujoco
 import numpy as np
 
 from mjx_walker.config.walker_config import WalkerConfig
+from mjx_walker.experiments import baseline
 from mjx_walker.model import body
 from mjx_walker.model.muscles import PE_EXPONENT_PER_M, SIGN
 
@@ -266,8 +266,7 @@ class Case:
     """One case in MuJoCo C with the compiled controller, at a jitted-step state ``s`` (numpy, one case)."""
 
     def __init__(self, cfg: WalkerConfig, p, s):
-        if int(p.delay_prop) or int(p.delay_contact) or int(p.delay_motor) or float(p.act_dynamics):
-            raise ValueError("the compiled MuJoCo C baseline has no delays or activation dynamics")
+        baseline.refuse_unsupported(p)
         if cfg.sim.contact_damping != "explicit":
             raise ValueError("the MuJoCo C baseline steps the ground dampers explicitly (sim.contact_damping)")
         self.m, self.idx = body.build(cfg)
@@ -326,13 +325,4 @@ def _worker(args):
 def throughput(cfg: WalkerConfig, cases: list, steps: int, processes: int | None = None) -> dict:
     """``baseline.throughput`` with the compiled controller: ``cases`` ((p, s) pairs, numpy, one case each)
     for up to ``steps`` steps each, one process per core; total steps per second while stepping."""
-    n = processes or os.cpu_count() or 1
-    ctx = mp.get_context("spawn")
-    t0 = time.perf_counter()
-    with ctx.Pool(n) as pool:
-        out = pool.map(_worker, [(cfg, p, s, steps) for p, s in cases], chunksize=1)
-    wall = time.perf_counter() - t0
-    rates = [o["steps"] / o["wall_s"] for o in out if o["wall_s"] > 0]
-    return {"processes": n, "cases": len(cases), "steps": sum(o["steps"] for o in out), "wall_s": wall,
-            "steps_per_s": min(n, len(cases)) * float(np.mean(rates)), "per_process_steps_per_s": float(np.mean(rates)),
-            "outcomes": [o["outcome"] for o in out], "outcome_steps": [o["outcome_step"] for o in out]}
+    return baseline.throughput(cfg, cases, steps, processes, worker=_worker)

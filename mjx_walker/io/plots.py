@@ -193,17 +193,23 @@ def _fig4_angles(fig, grid, ang, to_sim: float) -> list:
     cols = {"hip": "hip_flexion_deg", "knee": "knee_flexion_deg", "ankle": "ankle_dorsiflexion_deg"}
     axes_a = []
     for j, joint in enumerate(("hip", "knee", "ankle")):
-        ax = fig.add_subplot(grid[0, j])
-        axes_a.append(ax)
-        first = j == 0
-        _band(ax, npct, sign[joint] * norm[cols[joint] + "_mean"], norm[cols[joint] + "_sd"], first)
-        ax.plot(100 * phase / (2 * np.pi), np.rad2deg(w_ang[:, j]), color=MEAS_C, lw=1.3,
-                label="Winter App. A" if first else None)
-        _sim(ax, None if ang is None else ang[..., j], first)
-        _events(ax, to_sim, first)
-        ax.set_title(f"right {joint} angle ({titles[joint]})", fontsize=10)
-        ax.set_ylabel("deg")
+        axes_a.append(_against_winter(
+            fig.add_subplot(grid[0, j]), j == 0, (npct, sign[joint] * norm[cols[joint] + "_mean"], norm[cols[joint] + "_sd"]),
+            (100 * phase / (2 * np.pi), np.rad2deg(w_ang[:, j])), None if ang is None else ang[..., j], to_sim,
+            f"right {joint} angle ({titles[joint]})", "deg"))
     return axes_a
+
+
+def _against_winter(ax, first: bool, band, measured, sim, to_sim: float, title: str, ylabel: str):
+    """One Fig. 4 panel: the normative band (pct, mean, sd), Winter's trial (x, y), the simulated
+    cycles and the contact events."""
+    _band(ax, *band, first)
+    ax.plot(*measured, color=MEAS_C, lw=1.3, label="Winter App. A" if first else None)
+    _sim(ax, sim, first)
+    _events(ax, to_sim, first)
+    ax.set_title(title, fontsize=10)
+    ax.set_ylabel(ylabel)
+    return ax
 
 
 def _fig4_grf(fig, grid, grf, to_sim: float) -> list:
@@ -214,15 +220,10 @@ def _fig4_grf(fig, grid, grf, to_sim: float) -> list:
     axes_b = []
     for j, (name, comp, wcol, ncol) in enumerate((("vertical", 1, "grf_vertical_BW", "grf_y_BW"),
                                                    ("horizontal (+forward)", 0, "grf_horizontal_BW", "grf_x_BW"))):
-        ax = fig.add_subplot(grid[0, 3 + j])
-        axes_b.append(ax)
-        first = j == 0
-        _band(ax, npct, norm[ncol + "_mean"], norm[ncol + "_sd"], first)
-        ax.plot(wc["pct_gait_cycle"], wc[wcol], color=MEAS_C, lw=1.3, label="Winter App. A" if first else None)
-        _sim(ax, None if grf is None else grf[..., comp], first)
-        _events(ax, to_sim, first)
-        ax.set_title(f"right GRF, {name}", fontsize=10)
-        ax.set_ylabel("body weights")
+        axes_b.append(_against_winter(
+            fig.add_subplot(grid[0, 3 + j]), j == 0, (npct, norm[ncol + "_mean"], norm[ncol + "_sd"]),
+            (wc["pct_gait_cycle"], wc[wcol]), None if grf is None else grf[..., comp], to_sim, f"right GRF, {name}",
+            "body weights"))
     return axes_b
 
 
