@@ -117,7 +117,9 @@ def _add_walk_and_response(sub) -> None:
     r.add_argument("--seconds", type=_num(0, 600, "s", "--seconds", lo_open=True), default=10.0,
                    help="walked after the push onset")
     r.add_argument("--out", default=None, help="output directory (default runs/response-<time>)")
-    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a walker key (controller.kappa=200) or a steady-state key of a sweep's [steady] table "
+                        "(steady.delays_at_switch=false, steady.tolerance_pct=5); repeatable")
     r.add_argument("--quiet", action="store_true")
     _add_precision(r)
 
@@ -320,10 +322,15 @@ def _walk(args) -> int:
 def _response(args) -> int:
     from mjx_walker.experiments import response
 
+    from mjx_walker.engine.steady import SteadySpec
+
     out = args.out or os.path.join("runs", f"response-{time.strftime('%Y%m%d-%H%M%S')}")
+    overrides = _overrides(args.set)
+    steady = {k.removeprefix("steady."): overrides.pop(k) for k in list(overrides) if k.startswith("steady.")}
+    spec = schema.build(SteadySpec, steady, "steady") if steady else None
     res = response.run(args.config, out, reset=args.reset, magnitude=args.magnitude, timing=args.timing,
-                       duration=args.duration, seconds=args.seconds, overrides=_overrides(args.set),
-                       progress_bar=not args.quiet)
+                       duration=args.duration, seconds=args.seconds, overrides=overrides,
+                       progress_bar=not args.quiet, steady_spec=spec)
     for r in res["cases"]:
         print(json.dumps({k: r[k] for k in ("magnitude_N", "timing_pct", "outcome", "contact_shift_s")}))
     print(f"wrote {Path(out).resolve()}")

@@ -21,7 +21,8 @@ CALIB = ROOT / "configs" / "calibrate.toml"
 
 @pytest.mark.parametrize("path", [CALIB, ROOT / "configs" / "calibrate_refine.toml",
                                   ROOT / "configs" / "calibrate_ensemble.toml", ROOT / "configs" / "calibrate_robust.toml",
-                                  *sorted((ROOT / "configs" / "calibration").glob("stage*_calibrate.toml"))])
+                                  ROOT / "configs" / "calibrate_human.toml",
+                                  *sorted((ROOT / "configs" / "calibration").glob("*_calibrate.toml"))])
 def test_shipped_calibration_specs_load(path):
     spec = calibrate.load_spec(path)
     assert spec.params and spec.base_config.is_file()

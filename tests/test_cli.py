@@ -219,6 +219,8 @@ _BAD_OPTIONS = [
     (("walk", "--set", "reference.n_harmonics=" + "9" * 400), "must be an integer in [1, 30]"),
     (("bench", "--batches", "0"), "--batches = 0: must be an integer in [1, 10000000]"),
     (("calibrate", "CALIB", "--out", "X", "--seeds", "8-1"), "--seeds"),
+    (("response", "--out", "X", "--set", "steady.tolerance_pct=500"), "steady.tolerance_pct = 500: allowed range is (0, 100] %"),
+    (("response", "--out", "X", "--set", "steady.bogus=1"), "unknown key 'steady.bogus'"),
 ]
 # the fast tier runs a sample of these (each a CLI process); the slow tier runs them all
 _FAST_BAD_OPTIONS = [0, 3, 12, 19]

@@ -40,6 +40,30 @@ def test_the_ensemble_has_at_least_eight_walkers():
     assert len([n for n in CALIBRATED if n.startswith("ensemble/")]) >= 8
 
 
+HUMAN = ["human.toml"] + [f"human_ensemble/{p.name}" for p in
+                          sorted((Path(__file__).resolve().parents[1] / "configs" / "human_ensemble").glob("*.toml"))]
+
+
+@pytest.mark.parametrize("name", HUMAN)
+def test_human_walkers_have_the_human_settings_and_keep_the_rest_of_the_paper(default_config_path, name):
+    """The human walkers (docs/deviations.md, "The human walker"): stick/slip ground 0.9 / 0.8, activation
+    dynamics 10 / 40 ms and a 20 ms contact delay; the paper's omega, K_Delta, K_hat, ground coefficients and
+    joint viscosities; kappa moved with F-bar so the paper's ankle gains stay within 10 %."""
+    cfg = config.load_config(default_config_path.parent / name)
+    assert cfg.ground.friction == (0.9, 0.8) and cfg.ground.mu == 0.0
+    assert (cfg.activation.dynamics, cfg.activation.tau_rise_ms, cfg.activation.tau_fall_ms) == (True, 10.0, 40.0)
+    assert cfg.delays.contact_ms == 20.0
+    assert cfg.cpg.omega_rad_s == pytest.approx(2 * math.pi) and (cfg.cpg.k_delta, cfg.cpg.k_hat) == (1.0, 10.0)
+    assert (cfg.ground.kz_N_m, cfg.ground.cz_Ns_m, cfg.ground.kx_N_m, cfg.ground.cx_Ns_m) == (2.5e4, 5e2, 5e3, 1e2)
+    assert (cfg.joints.viscosity_hip_Nms, cfg.joints.viscosity_knee_Nms, cfg.joints.viscosity_ankle_Nms) == (
+        1.09, 3.17, 0.943)
+    assert 60.0 <= cfg.controller.kappa < 190.0
+    g = muscles.ankle_gains(cfg)
+    for key, paper in (("flexion_double", 1.9), ("extension_double", 7.4), ("flexion_single", 0.95),
+                       ("extension_single", 3.7)):
+        assert abs(g[key] / paper - 1) < 0.10, (name, key, g[key])
+
+
 @pytest.mark.parametrize("name", CALIBRATED + ["substitute_gains.toml", "substitute.toml"])
 def test_shipped_configs_keep_the_papers_values(default_config_path, name):
     """Every shipped walker validates, with the paper's values where the paper gives them (sigma is

@@ -1,0 +1,85 @@
+"""How far a calibrated walker's ground and neural delays can be pushed before it misses the gait bars.
+
+Runs ``mjx-walker modes`` (every reset mode, ``--settle`` s without reset, then ``--seconds`` counted,
+the delays and activation dynamics acting from the start) on one walker for each setting below, all
+in one batched rollout, and prints one row per setting: seconds walked per mode, whether every gait
+bar (``calibrate.GAIT_BARS``) is met in every mode, and the horizontal-GRF bars per mode. Writes the
+rows as JSON and CSV (``--out`` stem).
+
+Settings: the config as it is; stick/slip friction (mu_s, mu_k) lowered in steps of 0.1 with
+mu_k = mu_s - 0.1; the proprioceptive and the motor delay raised alone (1, 2, 3, 5 ms); the foot-contact
+delay raised to 40 and 60 ms; slower activation dynamics (20 / 80 ms).
+
+    python benchmarks/human_limits.py --config configs/human.toml --out docs/results/human_cpu_f64/limits
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import tempfile
+from pathlib import Path
+
+SETTINGS = [("as calibrated", {})]
+SETTINGS += [(f"friction {s:.1f} / {s - 0.1:.1f}", {"ground.mu_static": round(s, 1), "ground.mu_sliding": round(s - 0.1, 1)})
+             for s in (0.8, 0.7, 0.6, 0.5, 0.4, 0.3)]
+SETTINGS += [(f"proprioceptive {d} ms", {"delays.proprioceptive_ms": float(d)}) for d in (1, 2, 3, 5)]
+SETTINGS += [(f"motor {d} ms", {"delays.motor_ms": float(d)}) for d in (1, 2, 3, 5)]
+SETTINGS += [(f"contact {d} ms", {"delays.contact_ms": float(d)}) for d in (40, 60)]
+SETTINGS += [("activation 20 / 80 ms", {"activation.tau_rise_ms": 20.0, "activation.tau_fall_ms": 80.0})]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="configs/human.toml")
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--settle", type=float, default=10.0)
+    ap.add_argument("--out", required=True, help="output stem: writes STEM.json and STEM.csv")
+    a = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from mjx_walker.config import walker_config as wc
+    from mjx_walker.experiments.calibrate import check_modes
+
+    base = wc.load_dict(a.config)
+    buffer = {"delays.buffer_ms": 80.0}  # one compiled history for every setting of the batch
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = []
+        for i, (_, ov) in enumerate(SETTINGS):
+            d = wc.load_dict(a.config)
+            for k, v in {**ov, **buffer}.items():
+                wc.set_dotted(d, k, v)
+            wc.config_from_dict(d)  # a bad setting fails here, before anything runs
+            paths.append(Path(tmp) / f"setting{i:02d}.toml")
+            paths[-1].write_text(wc.dumps_toml(d))
+        res = check_modes([str(p) for p in paths], a.seconds, a.settle)
+    rows = []
+    for (name, ov), r in zip(SETTINGS, res):
+        gx = r["grf_x_bars"]
+        row = {"setting": name, "overrides": ov, "accepted": bool(r["accepted"]),
+               "walked_s": r["survived_s"], "grf_x_bars_ok": bool(r["grf_x_bars_ok"]),
+               "grf_x": {m: {k: v[0] for k, v in b.items()} for m, b in gx.items()} if gx else {},
+               "failed_bars": {m: [k for k, (v, ok) in b.items() if not ok] for m, b in r["bars"].items()}}
+        rows.append(row)
+        print(json.dumps({k: row[k] for k in ("setting", "accepted", "walked_s", "failed_bars")}))
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"config": a.config, "seconds": a.seconds, "settle_s": a.settle, "device": res[0]["device"],
+           "dtype": res[0]["dtype"], "base_ground": base.get("ground", {}), "rows": rows}
+    out.with_suffix(".json").write_text(json.dumps(doc, indent=1))
+    with open(out.with_suffix(".csv"), "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["setting", "accepted", "walked_none_s", "walked_contact_s", "walked_off_s", "walked_both_s",
+                     "failed_bars", "grf_x_bars_ok"])
+        for row in rows:
+            ws = row["walked_s"]
+            wr.writerow([row["setting"], int(row["accepted"]), *(f"{ws[m]:.1f}" for m in ("none", "contact", "off", "both")),
+                         "; ".join(f"{m}: {', '.join(v)}" for m, v in row["failed_bars"].items() if v),
+                         int(row["grf_x_bars_ok"])])
+    print(f"wrote {out.with_suffix('.json')} and {out.with_suffix('.csv')}")
+
+
+if __name__ == "__main__":
+    main()
