@@ -60,7 +60,7 @@ def test_human_walkers_have_the_human_settings_and_keep_the_rest_of_the_paper(de
     assert 60.0 <= cfg.controller.kappa < 190.0
     g = muscles.ankle_gains(cfg)
     # kappa is searched, so the gains scale with it (kappa 93 in human.toml: within 3 %; the ensemble's
-    # kappa 107-120: x1.1-1.3, a listed deviation); F-bar and L-bar moved together keep their ratio
+    # kappa 67-120: x0.7-1.3, a listed deviation); F-bar and L-bar moved together keep their ratio
     tol = 0.10 if name == "human.toml" else 0.40
     for key, paper in (("flexion_double", 1.9), ("extension_double", 7.4), ("flexion_single", 0.95),
                        ("extension_single", 3.7)):
