@@ -14,20 +14,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 
 def coords(spec, d: dict) -> np.ndarray:
+    """A walker's searched values in the search's unit coordinates (``ParamSpec.unit`` of the first key's
+    value; for a ``scale`` parameter of the absolute value, whose differences are the log ratios above)."""
     from mjx_walker.config import walker_config as wc
 
-    out = []
-    for prm in spec.params:
-        v = float(wc.get_dotted(d, prm.all_keys[0]))
-        out.append((v - prm.lo) / (prm.hi - prm.lo) if prm.kind == "set" else math.log(v) / math.log(prm.hi / prm.lo))
-    return np.asarray(out)
+    return np.asarray([prm.unit(float(wc.get_dotted(d, prm.all_keys[0]))) for prm in spec.params])
 
 
 def main() -> None:

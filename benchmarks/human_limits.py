@@ -16,6 +16,7 @@ delay raised to 40 and 60 ms; slower activation dynamics (20 / 80 ms).
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import json
 import tempfile
@@ -48,7 +49,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
         for i, (_, ov) in enumerate(SETTINGS):
-            d = wc.load_dict(a.config)
+            d = copy.deepcopy(base)
             for k, v in {**ov, **buffer}.items():
                 wc.set_dotted(d, k, v)
             wc.config_from_dict(d)  # a bad setting fails here, before anything runs

@@ -320,9 +320,8 @@ def _walk(args) -> int:
 
 
 def _response(args) -> int:
-    from mjx_walker.experiments import response
-
     from mjx_walker.engine.steady import SteadySpec
+    from mjx_walker.experiments import response
 
     out = args.out or os.path.join("runs", f"response-{time.strftime('%Y%m%d-%H%M%S')}")
     overrides = _overrides(args.set)

@@ -40,6 +40,16 @@ def test_the_ensemble_has_at_least_eight_walkers():
     assert len([n for n in CALIBRATED if n.startswith("ensemble/")]) >= 8
 
 
+def _assert_keeps_papers_rhythm_ground_and_joints(cfg):
+    """The paper's stated values every shipped walker keeps: omega, K_Delta, K_hat, the ground's
+    coefficients and the joint viscosities."""
+    assert cfg.cpg.omega_rad_s == pytest.approx(2 * math.pi)
+    assert (cfg.cpg.k_delta, cfg.cpg.k_hat) == (1.0, 10.0)
+    assert (cfg.ground.kz_N_m, cfg.ground.cz_Ns_m, cfg.ground.kx_N_m, cfg.ground.cx_Ns_m) == (2.5e4, 5e2, 5e3, 1e2)
+    assert (cfg.joints.viscosity_hip_Nms, cfg.joints.viscosity_knee_Nms, cfg.joints.viscosity_ankle_Nms) == (
+        1.09, 3.17, 0.943)
+
+
 HUMAN = ["human.toml"] + [f"human_ensemble/{p.name}" for p in
                           sorted((Path(__file__).resolve().parents[1] / "configs" / "human_ensemble").glob("*.toml"))]
 
@@ -53,10 +63,7 @@ def test_human_walkers_have_the_human_settings_and_keep_the_rest_of_the_paper(de
     assert cfg.ground.friction == (0.9, 0.8) and cfg.ground.mu == 0.0
     assert (cfg.activation.dynamics, cfg.activation.tau_rise_ms, cfg.activation.tau_fall_ms) == (True, 10.0, 40.0)
     assert cfg.delays.contact_ms == 20.0
-    assert cfg.cpg.omega_rad_s == pytest.approx(2 * math.pi) and (cfg.cpg.k_delta, cfg.cpg.k_hat) == (1.0, 10.0)
-    assert (cfg.ground.kz_N_m, cfg.ground.cz_Ns_m, cfg.ground.kx_N_m, cfg.ground.cx_Ns_m) == (2.5e4, 5e2, 5e3, 1e2)
-    assert (cfg.joints.viscosity_hip_Nms, cfg.joints.viscosity_knee_Nms, cfg.joints.viscosity_ankle_Nms) == (
-        1.09, 3.17, 0.943)
+    _assert_keeps_papers_rhythm_ground_and_joints(cfg)
     assert 60.0 <= cfg.controller.kappa < 190.0
     g = muscles.ankle_gains(cfg)
     # kappa is searched, so the gains scale with it (kappa 93 in human.toml: within 3 %; the ensemble's
@@ -75,16 +82,12 @@ def test_shipped_configs_keep_the_papers_values(default_config_path, name):
     cfg = config.load_config(default_config_path.parent / name)
     assert isinstance(cfg, config.WalkerConfig)
     assert cfg.body.mass_kg == 56.7
-    assert cfg.cpg.omega_rad_s == pytest.approx(2 * math.pi)
+    _assert_keeps_papers_rhythm_ground_and_joints(cfg)
     assert cfg.controller.kappa == 190.0
     assert cfg.controller.sigma == 8.0 or name in CALIBRATED
-    assert (cfg.cpg.k_delta, cfg.cpg.k_hat) == (1.0, 10.0)
-    assert (cfg.ground.kz_N_m, cfg.ground.cz_Ns_m, cfg.ground.kx_N_m, cfg.ground.cx_Ns_m) == (2.5e4, 5e2, 5e3, 1e2)
     assert cfg.joints.neutral_knee_rad == -0.52
     assert [cfg.muscle(m).f_max_N > 0 for m in config.MUSCLES] == [True] * 9
     assert isinstance(cfg.reference.n_harmonics, int)
-    assert (cfg.joints.viscosity_hip_Nms, cfg.joints.viscosity_knee_Nms, cfg.joints.viscosity_ankle_Nms) == (
-        1.09, 3.17, 0.943)
     if name != "substitute.toml":  # the raw substitutes are what the gain statement corrects
         g = muscles.ankle_gains(cfg)
         for key, paper in (("flexion_double", 1.9), ("extension_double", 7.4), ("flexion_single", 0.95),
