@@ -229,3 +229,39 @@ def test_bar_term_counts_the_distance_outside_each_bar():
     b = calibrate.objective(spec, _res(push_frac=[], metrics_by_mode=dict(_res()["metrics_by_mode"], both=slow)), modes)
     target_part = ((1.42 - slow["speed_m_s"]) / 0.1) ** 2 / 4  # the fit to the data's target, one mode of four
     assert b - a == pytest.approx(target_part + 100.0 * 0.03 / (hi - lo) / 4)
+
+
+def test_horizontal_grf_terms_come_from_the_metrics_and_score_the_stage3_spec():
+    """grf_rms_horizontal and grf_x_sign_changes are read from a mode's metrics; the horizontal-GRF stage
+    scores them (each tolerance off its target adds 1 to J per mode it is in) and holds every mode to the
+    horizontal bars."""
+    gx = {"braking_peak_bw": -0.2, "propulsion_peak_bw": 0.22, "in_band_fraction": 0.9, "sign_changes": 1,
+          "braking_then_propulsion": True}
+    m = dict(GOOD, grf_rms_bw={"vertical": 0.05, "horizontal": 0.07}, grf_x_stance=gx)
+    t = calibrate.gait_terms(m)
+    assert t["grf_rms_horizontal"] == 0.07 and t["grf_x_sign_changes"] == 1.0
+    assert np.isnan(calibrate.gait_terms(GOOD)["grf_x_sign_changes"])  # no stance curve: not measurable
+    spec = calibrate.load_spec(ROOT / "configs" / "calibration" / "human_grfx_calibrate.toml").spec
+    assert spec.grf_x_bars and spec.gait_modes == "all"
+    modes = config.RESET_MODES
+    good = {k: dict(m, grf_rms_bw={"vertical": 0.0, "horizontal": 0.0}) for k in modes}
+    base = calibrate.objective(spec, _res(push_frac=[], metrics_by_mode=good), modes)
+    wiggly = dict(good, off=dict(good["off"], grf_x_stance=dict(gx, sign_changes=3)))
+    assert calibrate.objective(spec, _res(push_frac=[], metrics_by_mode=wiggly), modes) - base == pytest.approx(
+        ((3 - 1) / 2.0) ** 2 / 4)
+
+
+def test_overrides_are_checked_together(tmp_path):
+    """A search's overrides make one config: the fused backend with the planar dynamics it needs is valid,
+    the fused backend alone is refused naming the field."""
+    both = '\n"sim.dynamics" = "planar"\n"sim.backend" = "pallas"\n'
+    for text, ok in ((both, True), ('\n"sim.backend" = "pallas"\n', False)):
+        p = tmp_path / "o.toml"
+        p.write_text(CALIB.read_text().replace('base_config = "substitute_gains.toml"',
+                                               f'base_config = "{ROOT / "configs" / "substitute_gains.toml"}"')
+                     .replace("[overrides]\n", "[overrides]" + text))
+        if ok:
+            assert calibrate.load_spec(p).spec.overrides["sim.backend"] == "pallas"
+        else:
+            with pytest.raises(ConfigError, match="sim.backend"):
+                calibrate.load_spec(p)

@@ -281,7 +281,13 @@ def test_non_editable_install_finds_its_configs_and_sweeps(tmp_path):
     import zipfile
 
     site = tmp_path / "site"
-    zipfile.ZipFile(next(wheel.glob("*.whl"))).extractall(site)
+    zf = zipfile.ZipFile(next(wheel.glob("*.whl")))
+    # every shipped walker config and sweep (subfolders included) is in the wheel
+    shipped = {f"mjx_walker/configs/{q.relative_to(ROOT / 'configs').as_posix()}" for q in (ROOT / "configs").rglob("*.toml")}
+    shipped |= {f"mjx_walker/sweeps/{q.name}" for q in (ROOT / "sweeps").glob("*.toml")}
+    missing = sorted(shipped - set(zf.namelist()))
+    assert not missing, missing
+    zf.extractall(site)
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     code = ("import mjx_walker, json; from mjx_walker import config, sweep; p = config.default_config_path(); "

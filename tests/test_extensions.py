@@ -230,3 +230,24 @@ def test_compiled_mujoco_c_baseline_equals_the_numpy_baseline(ground):
     np.testing.assert_array_equal(c.sliding, ref.sliding)
     assert (c.step, c.outcome, c.outcome_step, int(c.ist[8])) == (ref.step, ref.outcome, ref.outcome_step, ref.n_hc)
     assert ref.n_hc >= 2
+
+
+def test_delay_margin_of_a_pd_loop_on_an_inertia_is_the_closed_form():
+    """benchmarks/delay_margin.py on J s^2 + (K + D s) e^{-s tau} = 0 (no lag, no undelayed damping): the
+    crossover solves J w^2 = |K + j w D| and the margin is atan(w D / K) / w; a lag only lowers it."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "delay_margin.py"
+    spec = importlib.util.spec_from_file_location("delay_margin", path)
+    dm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(dm)
+    K, D, J = 2000.0, 40.0, 0.3
+    # J^2 w^4 - D^2 w^2 - K^2 = 0
+    w2 = (D ** 2 + np.sqrt(D ** 4 + 4 * J ** 2 * K ** 2)) / (2 * J ** 2)
+    wc = np.sqrt(w2)
+    got_wc, got_tau = dm.delay_margin(K, D, J, 1e-12, 0.0)
+    assert got_wc == pytest.approx(wc, rel=1e-3)
+    assert got_tau == pytest.approx(np.arctan(wc * D / K) / wc, rel=1e-3)
+    assert dm.delay_margin(K, D, J, 1e-12, 0.005)[1] < got_tau
+    assert dm.delay_margin(K, 0.0, J, 1e-12, 0.0)[1] == pytest.approx(0.0, abs=1e-6)  # no damping: no margin

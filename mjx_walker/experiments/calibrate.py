@@ -15,10 +15,11 @@ Objective (minimised), per candidate:
     + w_push * sum_pushes (1 - t_survived_after_push / push_horizon) ([[push]] constraints)
     + w_bars * sum_bars min(1, distance outside the bar / bar width)  (the acceptance bars, mean over modes)
 Terms: speed, cycle time, duty factor, joint-angle RMS (hip, knee, ankle), vertical GRF peaks,
-the largest horizontal GRF of the mean cycle, the vertical GRF's RMS against Winter's curve,
-touchdowns per stride of each foot; over stance, the horizontal GRF's braking and propulsion peaks, the
-fraction of stance inside Winter's mean +- 2 SD and whether it has one braking then one propulsive phase
-(``analysis.gait.horizontal_grf_stance``). The bars are :data:`GAIT_BARS`, and with ``grf_x_bars = true``
+the largest horizontal GRF of the mean cycle, the vertical and horizontal GRFs' RMS against Winter's
+trial (``grf_rms_vertical``, ``grf_rms_horizontal``), touchdowns per stride of each foot; over stance, the
+horizontal GRF's braking and propulsion peaks, the fraction of stance inside Winter's mean +- 2 SD, its
+number of sign changes (``grf_x_sign_changes``: a count a search can lower step by step) and whether it has
+one braking then one propulsive phase (``analysis.gait.horizontal_grf_stance``). The bars are :data:`GAIT_BARS`, and with ``grf_x_bars = true``
 also :data:`GRF_X_BARS`. A case that stalls (hip advances less than
 ``stall_min_progress_m`` in ``stall_window_s``) ends there: standing still is not walking.
 ``[[push]]`` constraints (e.g. the paper's Fig. 6 recoveries) add pushed cases: walk ``settle_s``,
@@ -61,7 +62,8 @@ from mjx_walker.model.state import Outcome
 
 OBJECTIVE_TERMS = ("speed_m_s", "cycle_s", "duty_factor", "rms_hip", "rms_knee", "rms_ankle",
                    "grf_first", "grf_second", "grf_x_peak", "grf_rms_vertical", "touchdowns_r", "touchdowns_l",
-                   "grf_x_braking", "grf_x_propulsion", "grf_x_in_band", "grf_x_brake_propel")
+                   "grf_x_braking", "grf_x_propulsion", "grf_x_in_band", "grf_x_brake_propel",
+                   "grf_rms_horizontal", "grf_x_sign_changes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -239,10 +241,10 @@ def load_spec(path: str | Path) -> Calibration:
                     schema.check_value(f"param[{i}].{b}: {k} = {v} x {f}", float(v) * f, meta)
     c = Calibration(spec=spec, path=path, base_config=base_path, base=base)
     x0_of(c, base)  # the base walker must lie inside every bound
-    for k, v in spec.overrides.items():  # the search's own values must make a valid config
-        d = copy.deepcopy(base)
+    d = copy.deepcopy(base)  # the search's own values, all together (one may need another), must make a valid config
+    for k, v in spec.overrides.items():
         config_mod.set_dotted(d, k, v)
-        config_mod.config_from_dict(d)
+    config_mod.config_from_dict(d)
     return c
 
 
@@ -368,10 +370,12 @@ def gait_terms(m: dict | None) -> dict[str, float]:
             "grf_first": g.get("first", nan), "grf_second": g.get("second", nan),
             "grf_x_peak": m.get("grf_x_peak_bw", nan),
             "grf_rms_vertical": m.get("grf_rms_bw", {}).get("vertical", nan),
+            "grf_rms_horizontal": m.get("grf_rms_bw", {}).get("horizontal", nan),
             "touchdowns_r": m.get("touchdowns_per_stride", nan),
             "touchdowns_l": m.get("left_touchdowns_per_stride", nan),
             "grf_x_braking": gx.get("braking_peak_bw", nan), "grf_x_propulsion": gx.get("propulsion_peak_bw", nan),
             "grf_x_in_band": gx.get("in_band_fraction", nan),
+            "grf_x_sign_changes": float(gx.get("sign_changes", nan)),
             "grf_x_brake_propel": nan if gx.get("braking_then_propulsion") is None
             else float(bool(gx["braking_then_propulsion"]))}
 
