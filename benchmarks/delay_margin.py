@@ -89,7 +89,7 @@ def main() -> None:
         b = float(visc[j] + np.sum(cpd * r2))
         k_m = kappa * f * r2 / lb
         strongest = int(np.argmax(k_m))
-        for which, sel in (("all muscles", r2 > 0), (f"strongest ({names[strongest]})", np.arange(9) == strongest)):
+        for which, sel in (("all muscles", r2 > 0), (f"strongest ({names[strongest]})", np.arange(len(names)) == strongest)):
             K = float(np.sum(k_m[sel]))
             D = float(np.sum(sigma * f[sel] * r2[sel] / v_max))
             wc, tau = delay_margin(K, D, J, b, tau_a)

@@ -19,8 +19,8 @@ the largest horizontal GRF of the mean cycle, the vertical and horizontal GRFs' 
 trial (``grf_rms_vertical``, ``grf_rms_horizontal``), touchdowns per stride of each foot; over stance, the
 horizontal GRF's braking and propulsion peaks, the fraction of stance inside Winter's mean +- 2 SD, its
 number of sign changes (``grf_x_sign_changes``: a count a search can lower step by step) and whether it has
-one braking then one propulsive phase (``analysis.gait.horizontal_grf_stance``). The bars are :data:`GAIT_BARS`, and with ``grf_x_bars = true``
-also :data:`GRF_X_BARS`. A case that stalls (hip advances less than
+one braking then one propulsive phase (``analysis.gait.horizontal_grf_stance``). The bars are
+:data:`GAIT_BARS`, and with ``grf_x_bars = true`` also :data:`GRF_X_BARS`. A case that stalls (hip advances less than
 ``stall_min_progress_m`` in ``stall_window_s``) ends there: standing still is not walking.
 ``[[push]]`` constraints (e.g. the paper's Fig. 6 recoveries) add pushed cases: walk ``settle_s``,
 switch the mode on, walk ``push_lead_s``, push, and count survival for ``push_horizon_s``.
