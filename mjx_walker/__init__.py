@@ -9,7 +9,7 @@ Python API (the CLI is a thin layer over it)::
     rows = boundaries(ds)                     # the Fig. 5 limits
 """
 
-__version__ = "0.7.1"
+__version__ = "0.8.0"
 
 import importlib
 import importlib.abc

@@ -58,7 +58,8 @@ HUMAN = ["human.toml"] + [f"human_ensemble/{p.name}" for p in
 def test_human_walkers_have_the_human_settings_and_keep_the_rest_of_the_paper(default_config_path, name):
     """The human walkers (docs/deviations.md, "The human walker"): stick/slip ground 0.9 / 0.8, activation
     dynamics 10 / 40 ms and a 20 ms contact delay; the paper's omega, K_Delta, K_hat, ground coefficients and
-    joint viscosities; kappa moved with F-bar so the paper's ankle gains stay within 10 %."""
+    joint viscosities; kappa moved with F-bar so the paper's ankle gains stay within 15 % (the human walker) or
+    40 % (the ensemble), their ratios the paper's."""
     cfg = config.load_config(default_config_path.parent / name)
     assert cfg.ground.friction == (0.9, 0.8) and cfg.ground.mu == 0.0
     assert (cfg.activation.dynamics, cfg.activation.tau_rise_ms, cfg.activation.tau_fall_ms) == (True, 10.0, 40.0)
@@ -66,9 +67,9 @@ def test_human_walkers_have_the_human_settings_and_keep_the_rest_of_the_paper(de
     _assert_keeps_papers_rhythm_ground_and_joints(cfg)
     assert 60.0 <= cfg.controller.kappa < 190.0
     g = muscles.ankle_gains(cfg)
-    # kappa is searched, so the gains scale with it (kappa 93 in human.toml: within 3 %; the ensemble's
-    # kappa 67-120: x0.7-1.3, a listed deviation); F-bar and L-bar moved together keep their ratio
-    tol = 0.10 if name == "human.toml" else 0.40
+    # kappa is searched, so the gains scale with it (kappa 83 in human.toml: x0.88; the ensemble's
+    # kappa 67-120: x0.7-1.3; both listed deviations); F-bar and L-bar moved together keep their ratio
+    tol = 0.15 if name == "human.toml" else 0.40
     for key, paper in (("flexion_double", 1.9), ("extension_double", 7.4), ("flexion_single", 0.95),
                        ("extension_single", 3.7)):
         assert abs(g[key] / paper - 1) < tol, (name, key, g[key])

@@ -56,6 +56,14 @@ def test_fig5_sweep_is_the_papers_experiment():
     assert sw.n_cases >= 16000
 
 
+def test_human_delays_sweep_scales_the_human_walkers_own_sigma():
+    """sweeps/human_delays.toml writes sigma as numbers: they must stay 1, 2 and 4 times configs/human.toml's."""
+    sigma = config.load_config(ROOT / "configs" / "human.toml").controller.sigma
+    spec = sweep.load("human_delays").spec
+    factors = sorted({round(v.overrides["controller.sigma"] / sigma, 9) for v in spec.variant})
+    assert factors == [1.0, 2.0, 4.0]
+
+
 def _mutated(tmp_path, edit, name="s.toml"):
     text = SMOKE.read_text()
     text = edit(text)
