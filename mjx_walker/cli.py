@@ -128,10 +128,14 @@ def _add_calibration(sub) -> None:
     seconds = _num(0, 3600, "s", "--seconds", lo_open=True)
     settle = _num(0, 600, "s", "--settle")
     c = sub.add_parser("calibrate", help="CMA-ES search of the parameters the paper does not fix")
-    c.add_argument("calib", help="calibration TOML (e.g. configs/calibrate.toml)")
+    c.add_argument("calib", nargs="+", help="calibration TOML (e.g. configs/calibrate.toml); several share one batch, "
+                                            "each in out/<its file stem>/")
     c.add_argument("--out", required=True, help="output directory (state, history, best config)")
     c.add_argument("--resume", action="store_true", help="continue from the state file(s) in --out")
     c.add_argument("--seeds", default=None, help="several searches in one batch, e.g. 1-8 (each in out/seed-K)")
+    c.add_argument("--bases", nargs="+", default=None, metavar="CONFIG",
+                   help="search the one spec from each of these walkers (names or paths) in place of its "
+                        "base_config, in one batch (each in out/<config stem>/)")
     _add_precision(c)
 
     k = sub.add_parser("modes", help="all four reset modes of one or more configs in one batched rollout")
@@ -362,7 +366,8 @@ def _calibrate(args) -> int:
     from mjx_walker.experiments.calibrate import calibrate, parse_seeds
 
     seeds = parse_seeds(args.seeds, 0) if args.seeds is not None else None
-    calibrate(args.calib, args.out, resume=args.resume, seeds=seeds)
+    calibrate(args.calib[0] if len(args.calib) == 1 else args.calib, args.out, resume=args.resume, seeds=seeds,
+              bases=args.bases)
     return 0
 
 

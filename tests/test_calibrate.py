@@ -146,6 +146,41 @@ def test_several_seeds_share_one_batch_and_keep_their_own_outputs(tmp_path):
     assert calibrate.parse_seeds("1-3,7", 0) == [1, 2, 3, 7]
 
 
+def test_several_specs_share_one_batch_each_as_if_alone(tmp_path):
+    """Several specs (e.g. one stage from each ensemble walker) in one rollout per generation: each search
+    gets its own folder, and the same candidates and objective values as when it runs alone; specs that
+    would not share the batch are refused before any simulation."""
+    a = tmp_path / "a.toml"
+    a.write_text(_tiny_spec("[0.3]"))
+    b = tmp_path / "b.toml"
+    b.write_text(_tiny_spec("[0.3]").replace(f'{ROOT / "configs" / "substitute_gains.toml"}',
+                                              f'{ROOT / "configs" / "calibration" / "stage1_best.toml"}').replace("seed = ", "seed = 1"))
+    both = calibrate.calibrate([a, b], tmp_path / "both", log=lambda m: None)
+    alone = [calibrate.calibrate(p, tmp_path / p.stem, log=lambda m: None)[0] for p in (a, b)]
+    for rec, ref, stem in zip(both, alone, ("a", "b")):
+        assert (tmp_path / "both" / stem / "best.toml").is_file()
+        assert rec["u"] == ref["u"]
+        assert rec["J"] == pytest.approx(ref["J"], rel=1e-9, abs=1e-9)
+    assert both[0]["u"] != both[1]["u"]  # two bases, two searches
+    # --bases: one spec searched from each walker, as the specs that name them (same seed here: spec b's
+    # seed is 11, a's 1, so compare a's search from both bases against a alone and b's base under a's seed)
+    via = calibrate.calibrate(a, tmp_path / "via", bases=[ROOT / "configs" / "substitute_gains.toml",
+                                                          "calibration/stage1_best"], log=lambda m: None)
+    assert (tmp_path / "via" / "substitute_gains" / "best.toml").is_file()
+    assert (tmp_path / "via" / "stage1_best" / "best.toml").is_file()
+    assert via[0]["u"] == alone[0]["u"] and via[0]["J"] == pytest.approx(alone[0]["J"], rel=1e-9, abs=1e-9)
+    assert via[1]["u"] != via[0]["u"]
+    with pytest.raises(ConfigError, match="--bases .*default.toml.*outside"):  # default lies outside a bound
+        calibrate.calibrate(a, tmp_path / "bad0", bases=["default"], log=lambda m: None)
+    c = tmp_path / "c" / "a.toml"
+    c.parent.mkdir()
+    c.write_text(_tiny_spec("[0.3]").replace("record_interval_s = 0.005", "record_interval_s = 0.01"))
+    with pytest.raises(ConfigError, match="record_interval_s.*share their recording"):
+        calibrate.calibrate([b, c], tmp_path / "bad", log=lambda m: None)
+    with pytest.raises(ConfigError, match="its own file name"):
+        calibrate.calibrate([a, c], tmp_path / "bad2", log=lambda m: None)
+
+
 def test_robust_spec_pushes_are_cases_of_the_batch():
     """The robust walker's spec adds the paper's two Fig. 6 pushes as constraints (both resets, 30 %)."""
     spec = calibrate.load_spec(ROOT / "configs" / "calibrate_robust.toml")

@@ -162,3 +162,46 @@ def test_fused_kernel_records_and_stops_blocks_whose_cases_ended():
     got = jax.jit(make_fused_chunk(w, 200, rec, block=32))(p, s, None)
     assert_trees_equal(ref, got, atol=1e-9)
     assert np.asarray(got[0].step)[:32].max() < 70 and np.asarray(got[0].step)[32:].min() == 200
+
+
+_LOWER = r"""
+import json, re, sys
+import jax, numpy as np
+from jax import export
+from mjx_walker.config import walker_config as config
+from mjx_walker.engine.chunk import Recorder, lean_sample
+from mjx_walker.engine.kernel import make_fused_chunk
+from mjx_walker.engine.loop import batch, init_batch
+from mjx_walker.model import walker
+cfg = config.load_config(None, json.loads(sys.argv[1]))
+w = walker.make_walker(cfg)
+p = batch([walker.params_from_config(cfg, xp=np)] * 200)
+s = init_batch(w, p)
+fn = jax.jit(make_fused_chunk(w, 100, Recorder(10, lean_sample), lags=(0,), interpret=False))
+ex = export.export(fn, platforms=("cuda",),
+                   disabled_checks=[export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(p, s, (s,))
+txt = ex.mlir_module()
+print(json.dumps({"dtype": str(s.qpos.dtype), "calls": re.findall(r"custom_call @([\w$.]+)", txt),
+                  "warps": re.findall(r"num_warps = (\d+)", txt), "grid": re.findall(r"grid_x = (\d+)", txt),
+                  "loop": "scf" in txt and "while" in txt}))
+"""
+
+
+def test_fused_kernel_lowers_to_one_triton_kernel_for_cuda():
+    """Without a GPU: the chunk (friction, delays, a recorder; float32, as on a GPU) lowers for CUDA to one
+    Pallas Triton kernel (two programs of 128 cases for 200 cases) holding the step loop, and nothing else
+    that is a kernel of its own. What remains unchecked here is Triton's compile to PTX on the device."""
+    import json
+    import os
+    import subprocess
+    import sys
+    over = dict(FAST, **{"ground.mu_static": 0.9, "ground.mu_sliding": 0.8, "delays.buffer_ms": 4,
+                         "delays.proprioceptive_ms": 4})
+    env = dict(os.environ, JAX_ENABLE_X64="0", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", _LOWER, json.dumps(over)], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["dtype"] == "float32"
+    assert r["calls"] == ["__gpu$xla.gpu.triton"] and r["grid"] == ["2"] and r["warps"] == ["4"]
+    assert r["loop"]

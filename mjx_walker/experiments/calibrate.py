@@ -28,7 +28,9 @@ switch the mode on, walk ``push_lead_s``, push, and count survival for ``push_ho
 Curriculum: the horizon grows through ``horizons_s`` once the generation's best candidate survives
 the current horizon in every mode counted; reset modes other than 'none' (and the pushes) enter the
 objective from ``modes_from_horizon_s`` on. Several seeds (``--seeds 1-8``) run independent searches
-whose populations share one batched rollout per generation, each in ``out/seed-<k>/``. Outputs per
+whose populations share one batched rollout per generation, each in ``out/seed-<k>/``; several specs
+(``mjx-walker calibrate A.toml B.toml``: e.g. one stage from each walker of an ensemble) share it the same
+way, each in ``out/<spec stem>/`` (and ``out/<spec stem>/seed-<k>/`` with ``--seeds``). Outputs per
 search: ``state.pkl`` (resumable), ``history.csv``, ``best.toml`` (a full walker config),
 ``best.json`` (its metrics), ``convergence.png``.
 """
@@ -212,16 +214,23 @@ class Calibration:
         return self.spec.param
 
 
-def load_spec(path: str | Path) -> Calibration:
-    """Read and validate a calibration TOML, its base config and every bound against it."""
+def load_spec(path: str | Path, base_config: str | Path | None = None) -> Calibration:
+    """Read and validate a calibration TOML, its base config and every bound against it.
+
+    ``base_config`` (a shipped config's name or a path from the working directory) replaces the spec's
+    own: the same stage searched from another walker (``calibrate --bases``)."""
     path = Path(path)
     spec = schema.build(CalibSpec, schema.read_toml(path, "calibration spec"), "")
-    base_path = config_mod.resolve_config(spec.base_config, path.parent)
+    if base_config is None:
+        base_path = config_mod.resolve_config(spec.base_config, path.parent)
+    else:
+        base_path = config_mod.resolve_config(str(base_config))
     base = config_mod.load_dict(base_path)
+    where = "base_config" if base_config is None else "--bases"
     try:
         cfg = config_mod.config_from_dict(base)
     except ConfigError as exc:
-        raise ConfigError(f"base_config {base_path}: {exc}") from None
+        raise ConfigError(f"{where} {base_path}: {exc}") from None
     dt = cfg.sim.dt_s
     steps_of("settle_s", spec.settle_s, dt)
     steps_of("record_interval_s", spec.record_interval_s, dt, allow_zero=False)
@@ -240,7 +249,10 @@ def load_spec(path: str | Path) -> Calibration:
                 for b, f in (("lo", prm.lo), ("hi", prm.hi)):
                     schema.check_value(f"param[{i}].{b}: {k} = {v} x {f}", float(v) * f, meta)
     c = Calibration(spec=spec, path=path, base_config=base_path, base=base)
-    x0_of(c, base)  # the base walker must lie inside every bound
+    try:
+        x0_of(c, base)  # the base walker must lie inside every bound
+    except ConfigError as exc:
+        raise ConfigError(f"{where} {base_path}: {exc}") from None
     d = copy.deepcopy(base)  # the search's own values, all together (one may need another), must make a valid config
     for k, v in spec.overrides.items():
         config_mod.set_dotted(d, k, v)
@@ -466,8 +478,13 @@ def parse_seeds(text_value: str | None, default: int) -> list[int]:
 def _fresh(calib: Calibration, seed: int) -> dict:
     import cma
 
+    # Each search samples from its own generator: cma's "seed" alone seeds numpy's global one, which every search
+    # of a batch would then share (seed k in a batch would not be seed k alone), and which a resumed state
+    # would not carry. RandomState(seed) draws the same stream as the seeded global one, so a single search
+    # samples what it always did.
     es = cma.CMAEvolutionStrategy(x0_of(calib, calib.base), calib.spec.sigma0,
-                                  {"bounds": [0.0, 1.0], "popsize": calib.spec.population, "seed": seed, "verbose": -9})
+                                  {"bounds": [0.0, 1.0], "popsize": calib.spec.population, "seed": seed, "verbose": -9,
+                                   "randn": np.random.RandomState(seed).randn})
     return {"es": es, "generation": 0, "stage": 0, "best": None, "history": [], "wall_s": 0.0, "seed": seed}
 
 
@@ -491,15 +508,15 @@ def _load_states(calib, seeds: list[int], dirs: list[Path], resume: bool, log) -
     return states
 
 
-def _ask(calib, states: list[dict], live: list[int]):
+def _ask(calibs: list[Calibration], states: list[dict], live: list[int]):
     """One generation's candidates of every live search, as jobs of one batched evaluation: each
     candidate in each mode of its stage, and with every mode, the spec's pushed cases. Returns the
     jobs, each job's owner ``(search, candidate, mode, push index or None)`` and each search's asked
-    ``(X, dicts, cfgs, horizon, modes)``."""
-    spec = calib.spec
+    ``(X, dicts, cfgs, horizon, modes)``. ``calibs[i]`` is search i's spec."""
     jobs, owners, asked = [], [], {}
     for i in live:
-        st = states[i]
+        st, calib = states[i], calibs[i]
+        spec = calib.spec
         horizon = spec.horizons_s[st["stage"]]
         modes = RESET_MODES if horizon >= spec.modes_from_horizon_s else ("none",)
         X = st["es"].ask()
@@ -523,11 +540,12 @@ def _ask(calib, states: list[dict], live: list[int]):
     return jobs, owners, asked
 
 
-def _per_candidate(spec, owners: list, results: list) -> dict:
+def _per_candidate(calibs: list[Calibration], owners: list, results: list) -> dict:
     """The evaluated jobs gathered per (search, candidate): survival and outcome per mode, gait metrics,
     the pushed cases' survived fractions."""
     per: dict = {}
     for (i, c_i, m, q_i), r in zip(owners, results):
+        spec = calibs[i].spec
         e = per.setdefault((i, c_i), {"t_survived": {}, "outcome": {}, "metrics": None, "push_frac": [],
                                       "metrics_by_mode": {}})
         if q_i is None:
@@ -583,37 +601,75 @@ def _tell(calib, st: dict, asked: tuple, res: list, info: dict, wall: float, log
     st["wall_s"] = wall
 
 
-def calibrate(calib_path: str | Path, out_dir: str | Path, resume: bool = False, log=None,
-              seeds: list[int] | None = None, progress=None) -> list[dict]:
-    """Run (or resume) one search per seed, all populations in one batched rollout per generation.
+def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool = False, log=None,
+              seeds: list[int] | None = None, progress=None, bases: list | None = None) -> list[dict]:
+    """Run (or resume) one search per spec (or base) and seed, all populations in one batched rollout per
+    generation.
 
-    Returns the best record of each search. With one seed and ``seeds`` None the outputs go to
-    ``out_dir`` itself; with ``seeds``, to ``out_dir/seed-<k>/``.
+    ``calib_path``: one spec, or a list of specs; ``bases``: walker configs, each searched with the one
+    spec in place of its ``base_config``. The walkers of one batch share the compiled model (body,
+    joints, sim) and the recording settings. Returns the best record of each search (spec or base
+    first, then seed). Outputs: with one search in ``out_dir`` itself; with ``seeds`` in
+    ``out_dir/seed-<k>/``; with several specs or bases in ``out_dir/<spec or base file stem>/`` (and
+    ``.../seed-<k>/``).
     """
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-    calib = load_spec(calib_path)
-    spec = calib.spec
+    paths = [calib_path] if isinstance(calib_path, (str, Path)) else list(calib_path)
+    if not paths:
+        raise ConfigError("calibrate: no calibration spec given")
+    if bases is not None:
+        if len(paths) != 1 or not bases:
+            raise ConfigError("--bases: give one calibration spec and at least one base walker")
+        specs = [load_spec(paths[0], b) for b in bases]
+        stems = [c.base_config.stem for c in specs]
+    else:
+        specs = [load_spec(p) for p in paths]
+        stems = [c.path.stem for c in specs]
+    if len(set(stems)) != len(stems):
+        raise ConfigError(f"{'--bases' if bases is not None else 'calibration specs'} {stems}: each search of one "
+                          "batch needs its own file name (its output folder is named for it)")
+    first = specs[0]
+    x0_cfg = lambda c: config_mod.config_from_dict(candidate_dict(c, c.base, x0_of(c, c.base)))
+    key0 = body.model_key(x0_cfg(first))
+    for c in specs[1:]:
+        for f in ("record_last_s", "record_interval_s"):
+            if getattr(c.spec, f) != getattr(first.spec, f):
+                raise ConfigError(f"{c.path}: {f} = {getattr(c.spec, f)} differs from {first.path}'s "
+                                  f"{getattr(first.spec, f)}: specs of one batch share their recording")
+        if body.model_key(x0_cfg(c)) != key0:
+            raise ConfigError(f"{c.path}: its base walker {c.base_config} differs from {first.base_config} in "
+                              f"[{'], ['.join(body.MODEL_SECTIONS)}]: specs of one batch share the compiled model")
     out = outputs.prepare_dir(out_dir)
     multi = seeds is not None
-    seeds = seeds if multi else [spec.seed]
-    dirs = [outputs.prepare_dir(out / f"seed-{k}") if multi else out for k in seeds]
-    states = _load_states(calib, seeds, dirs, resume, log)
-    w = walker.make_walker(config_mod.config_from_dict(candidate_dict(calib, calib.base, x0_of(calib, calib.base))))
+    calibs, names, dirs, states = [], [], [], []
+    for c, stem in zip(specs, stems):
+        root = outputs.prepare_dir(out / stem) if len(specs) > 1 else out
+        ks = seeds if multi else [c.spec.seed]
+        ds = [outputs.prepare_dir(root / f"seed-{k}") if multi else root for k in ks]
+        states += _load_states(c, ks, ds, resume, log)
+        calibs += [c] * len(ks)
+        names += [stem] * len(ks)
+        dirs += ds
+    w = walker.make_walker(x0_cfg(first))
     t_start = time.perf_counter() - max(st["wall_s"] for st in states)
 
-    def searching(st):
-        return st["generation"] < spec.max_generations and not (spec.stop_on_accept and st.get("accepted"))
+    def searching(i):
+        st = states[i]
+        return st["generation"] < calibs[i].spec.max_generations and not (calibs[i].spec.stop_on_accept
+                                                                          and st.get("accepted"))
 
-    while any(searching(st) for st in states):
-        live = [i for i, st in enumerate(states) if searching(st)]
-        jobs, owners, asked = _ask(calib, states, live)
-        results, info = evaluate_jobs(w, jobs, spec.record_last_s, spec.record_interval_s, progress=progress)
-        per = _per_candidate(spec, owners, results)
+    while any(searching(i) for i in range(len(states))):
+        live = [i for i in range(len(states)) if searching(i)]
+        jobs, owners, asked = _ask(calibs, states, live)
+        results, info = evaluate_jobs(w, jobs, first.spec.record_last_s, first.spec.record_interval_s,
+                                      progress=progress)
+        per = _per_candidate(calibs, owners, results)
         wall = time.perf_counter() - t_start
         for i in live:
             st = states[i]
-            _tell(calib, st, asked[i], [per[(i, c_i)] for c_i in range(len(asked[i][0]))], info, wall, log)
-            _write_outputs(dirs[i], st, calib)
+            _tell(calibs[i], st, asked[i], [per[(i, c_i)] for c_i in range(len(asked[i][0]))], info, wall,
+                  log if len(specs) == 1 else (lambda msg, s=names[i]: log(f"{s}: {msg}")))
+            _write_outputs(dirs[i], st, calibs[i])
             blob = pickle.dumps(st)
             outputs.atomic_write(dirs[i] / "state.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
     return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
