@@ -6,9 +6,9 @@ dampers; ``--set`` for more):
 1. agreement: ``--check-cases`` cases (pushes of -100..+100 N at 0.3 s, the four reset modes in turn)
    walk ``--check-steps`` steps with both backends; max |difference| of qpos / qvel and how many
    outcome codes differ;
-2. timing: for each batch of ``--batches``, one chunk of ``--steps`` steps per launch (every case
-   stepped to the end: no early exit), compile and run timed apart, both backends; us a step and
-   steps/s;
+2. timing: for each batch of ``--batches``, unpushed cases, one chunk of ``--steps`` steps per launch
+   (every case stepped to the end: no early exit; ``walking_at_end`` says how many still walked),
+   compile and run timed apart, both backends; us a step and steps/s;
 
 prints a table and writes it as JSON (``--out``) after every row. On a CPU the kernel runs in interpret
 mode (agreement only makes sense there; timings are of the interpreter).
@@ -27,12 +27,15 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def batch_of(w, cfg, n: int, steps: int, walker, engine):
+def batch_of(w, cfg, n: int, steps: int, walker, engine, push: bool = True):
+    """``n`` cases in the four reset modes in turn; with ``push``, pushed from -100 to +100 N at 0.3 s (the
+    agreement check: many fall), without, unpushed (the timings: every case walks every step, since a
+    block of the fused kernel whose cases have all ended stops stepping and would time nothing)."""
     p1 = walker.params_from_config(cfg, xp=np)
     p = engine.batch([p1] * n)
     k = np.arange(n)
     p = p.replace(reset_mode=(k % 4).astype(np.int32),
-                  push_force=np.linspace(-100, 100, n).astype(p.push_force.dtype),
+                  push_force=(np.linspace(-100, 100, n) if push else np.zeros(n)).astype(p.push_force.dtype),
                   push_start=np.full(n, int(round(0.3 / w.dt)), np.int32),
                   push_steps=np.full(n, int(round(0.1 / w.dt)), np.int32),
                   stop_step=np.full(n, 10 ** 8, np.int32))
@@ -101,7 +104,7 @@ def main() -> None:
         save()
 
     for n in a.batches:
-        p, s = batch_of(w, cfg, n, a.steps, walker, engine)
+        p, s = batch_of(w, cfg, n, a.steps, walker, engine, push=False)
         p, s = jax.device_put((p, s))
         for backend in a.backends:
             for blk in (a.blocks if backend == "pallas" else [None]):
@@ -123,7 +126,9 @@ def main() -> None:
                     print(key, "failed:", doc["errors"][key][:1500], flush=True)
                     save()
                     continue
-                row = {"backend": backend, "cases": n, "block": blk or (block_size(n) if backend == "pallas" else None),
+                walking = int(jnp.sum(x.outcome == 0))  # cases still walking at the end of the timed launches
+                row = {"backend": backend, "cases": n, "walking_at_end": walking,
+                       "block": blk or (block_size(n) if backend == "pallas" else None),
                        "steps_per_launch": a.steps, "first_call_s": first, "launch_s": run,
                        "us_per_step": 1e6 * run / a.steps, "steps_per_s": n * a.steps / run}
                 doc["rows"].append(row)

@@ -146,6 +146,7 @@ def test_several_seeds_share_one_batch_and_keep_their_own_outputs(tmp_path):
     assert calibrate.parse_seeds("1-3,7", 0) == [1, 2, 3, 7]
 
 
+@pytest.mark.slow
 def test_several_specs_share_one_batch_each_as_if_alone(tmp_path):
     """Several specs (e.g. one stage from each ensemble walker) in one rollout per generation: each search
     gets its own folder, and the same candidates and objective values as when it runs alone; specs that

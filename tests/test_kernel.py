@@ -189,8 +189,9 @@ print(json.dumps({"dtype": str(s.qpos.dtype), "calls": re.findall(r"custom_call 
 
 def test_fused_kernel_lowers_to_one_triton_kernel_for_cuda():
     """Without a GPU: the chunk (friction, delays, a recorder; float32, as on a GPU) lowers for CUDA to one
-    Pallas Triton kernel (two programs of 128 cases for 200 cases) holding the step loop, and nothing else
-    that is a kernel of its own. What remains unchecked here is Triton's compile to PTX on the device."""
+    Pallas Triton kernel (two programs of 128 cases for 200 cases) holding the step loop, and no other
+    custom call (the rest is the packing of states, XLA's). What remains unchecked here is Triton's compile
+    to PTX on the device."""
     import json
     import os
     import subprocess

@@ -712,12 +712,13 @@ def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
                                                      indent=2) + "\n")
 
     best = st["best"]
-    walker_files("best", best, f"# Found by `mjx-walker calibrate` (seed {st['seed']}), generation {best['generation']}, "
+    src = f"{calib.path.name} from {calib.base_config.name}"  # the spec and the walker it started from (--bases)
+    walker_files("best", best, f"# Found by `mjx-walker calibrate` ({src}, seed {st['seed']}), generation {best['generation']}, "
                                f"horizon {best['horizon_s']} s, J = {best['J']:.4f}.\n")
     acc = st.get("accepted")
     if acc is not None:
         walker_files("accepted", acc,
-                     f"# Accepted by `mjx-walker calibrate` (seed {st['seed']}, stop_on_accept): generation "
+                     f"# Accepted by `mjx-walker calibrate` ({src}, seed {st['seed']}, stop_on_accept): generation "
                      f"{acc['generation']}, {acc['n_accepted_in_generation']} of the generation's candidates accepted, "
                      f"this one the lowest J = {acc['J']:.4f}; every mode walked {acc['horizon_s']} s after "
                      f"{calib.spec.settle_s} s of settling, every gait bar met in every mode.\n")
