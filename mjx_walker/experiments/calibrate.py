@@ -30,7 +30,9 @@ the current horizon in every mode counted; reset modes other than 'none' (and th
 objective from ``modes_from_horizon_s`` on. Several seeds (``--seeds 1-8``) run independent searches
 whose populations share one batched rollout per generation, each in ``out/seed-<k>/``; several specs
 (``mjx-walker calibrate A.toml B.toml``: e.g. one stage from each walker of an ensemble) share it the same
-way, each in ``out/<spec stem>/`` (and ``out/<spec stem>/seed-<k>/`` with ``--seeds``). Outputs per
+way, each in ``out/<spec stem>/`` (and ``out/<spec stem>/seed-<k>/`` with ``--seeds``), and so does one spec
+searched from several walkers (``--bases W1 W2 ...`` in place of its ``base_config``), each in
+``out/<walker stem>/``. Outputs per
 search: ``state.pkl`` (resumable), ``history.csv``, ``best.toml`` (a full walker config),
 ``best.json`` (its metrics), ``convergence.png``.
 """
