@@ -631,16 +631,11 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
         raise ConfigError(f"{'--bases' if bases is not None else 'calibration specs'} {stems}: each search of one "
                           "batch needs its own file name (its output folder is named for it)")
     first = specs[0]
-    x0_cfg = lambda c: config_mod.config_from_dict(candidate_dict(c, c.base, x0_of(c, c.base)))
-    key0 = body.model_key(x0_cfg(first))
-    for c in specs[1:]:
+    for c in specs[1:]:  # the compiled model they share is checked by evaluate_jobs, before it simulates
         for f in ("record_last_s", "record_interval_s"):
             if getattr(c.spec, f) != getattr(first.spec, f):
                 raise ConfigError(f"{c.path}: {f} = {getattr(c.spec, f)} differs from {first.path}'s "
                                   f"{getattr(first.spec, f)}: specs of one batch share their recording")
-        if body.model_key(x0_cfg(c)) != key0:
-            raise ConfigError(f"{c.path}: its base walker {c.base_config} differs from {first.base_config} in "
-                              f"[{'], ['.join(body.MODEL_SECTIONS)}]: specs of one batch share the compiled model")
     out = outputs.prepare_dir(out_dir)
     multi = seeds is not None
     calibs, names, dirs, states = [], [], [], []
@@ -652,7 +647,7 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
         calibs += [c] * len(ks)
         names += [stem] * len(ks)
         dirs += ds
-    w = walker.make_walker(x0_cfg(first))
+    w = walker.make_walker(config_mod.config_from_dict(candidate_dict(first, first.base, x0_of(first, first.base))))
     t_start = time.perf_counter() - max(st["wall_s"] for st in states)
 
     def searching(i):
