@@ -168,6 +168,14 @@ _LOWER = r"""
 import json, re, sys
 import jax, numpy as np
 from jax import export
+import jax._src.pallas.triton.pallas_call_registration as registration
+asm = []
+lower = registration.lowering.lower_jaxpr_to_triton_module
+def keep(*a, **k):  # the Triton module's text, as Pallas hands it to XLA
+    r = lower(*a, **k)
+    asm.append(r.module.operation.get_asm(enable_debug_info=False))
+    return r
+registration.lowering.lower_jaxpr_to_triton_module = keep
 from mjx_walker.config import walker_config as config
 from mjx_walker.engine.chunk import Recorder, lean_sample
 from mjx_walker.engine.kernel import make_fused_chunk
@@ -183,7 +191,9 @@ ex = export.export(fn, platforms=("cuda",),
 txt = ex.mlir_module()
 print(json.dumps({"dtype": str(s.qpos.dtype), "calls": re.findall(r"custom_call @([\w$.]+)", txt),
                   "warps": re.findall(r"num_warps = (\d+)", txt), "grid": re.findall(r"grid_x = (\d+)", txt),
-                  "loop": "scf" in txt and "while" in txt}))
+                  "loop": "scf" in txt and "while" in txt, "modules": len(asm),
+                  "loads": sum(m.count("tt.load ") for m in asm), "stores": sum(m.count("tt.store ") for m in asm),
+                  "libdevice_sin": sum(m.count("__nv_sinf") for m in asm)}))
 """
 
 
@@ -206,3 +216,53 @@ def test_fused_kernel_lowers_to_one_triton_kernel_for_cuda():
     assert r["dtype"] == "float32"
     assert r["calls"] == ["__gpu$xla.gpu.triton"] and r["grid"] == ["2"] and r["warps"] == ["4"]
     assert r["loop"]
+    # one load per packed block (parameters and state, floats and integers; Pallas's store of a block reads
+    # it first, a load Triton drops) and one store per output block (state and records): with a load or
+    # store per row, Triton's coalescing pass took minutes (more than 440 s on an H100 host)
+    assert r["modules"] == 1 and r["loads"] == 4 + r["stores"] and r["stores"] == 4
+    assert r["libdevice_sin"] == 0  # float32 sines as the branch-free polynomial
+
+
+def test_poly_sin_cos_tanh_are_float32_accurate_and_keep_non_finite():
+    """The kernel's branch-free float32 sin / cos / tanh (``lanes.POLY``) against float64 numpy: error
+    below 3e-7 over |x| < 1e3 (XLA's float32 functions: about 7e-8), NaN and +-inf as the library's."""
+    x = np.linspace(-1000.0, 1000.0, 400_001).astype(np.float32)
+    xd = x.astype(np.float64)
+    for name, ref in (("sin", np.sin), ("cos", np.cos)):
+        y = np.asarray(lanes.POLY[name](jnp.asarray(x)))
+        assert y.dtype == np.float32
+        assert np.abs(y - ref(xd)).max() < 3e-7, name
+    t = np.linspace(-30.0, 30.0, 120_001).astype(np.float32)
+    assert np.abs(np.asarray(lanes.POLY["tanh"](jnp.asarray(t))) - np.tanh(t.astype(np.float64))).max() < 3e-7
+    odd = jnp.asarray(np.array([np.nan, np.inf, -np.inf, 0.0], np.float32))
+    np.testing.assert_array_equal(np.asarray(lanes.POLY["tanh"](odd)), [np.nan, 1.0, -1.0, 0.0])
+    for name in ("sin", "cos"):
+        assert np.isnan(np.asarray(lanes.POLY[name](odd))[:3]).all()
+
+
+def test_lanes_use_the_polynomials_only_when_asked_and_only_in_float32():
+    def f(x):
+        return jnp.sin(x) + jnp.cos(x) * jnp.tanh(x)
+
+    for dtype in (np.float32, np.float64):
+        x = jnp.asarray(np.linspace(-3, 3, 64), dtype)
+        closed, _ = lanes.trace(f, jax.ShapeDtypeStruct((), dtype))
+        exact = lanes.run(closed, [lanes.from_batch(x)], 64)[0][()]
+        poly = lanes.run(closed, [lanes.from_batch(x)], 64, poly_math=True)[0][()]
+        np.testing.assert_array_equal(np.asarray(exact), np.asarray(f(x)))
+        if dtype == np.float64:
+            np.testing.assert_array_equal(np.asarray(poly), np.asarray(exact))
+        else:
+            d = np.abs(np.asarray(poly) - np.asarray(exact))
+            assert 0 < d.max() < 1e-6
+
+
+@pytest.mark.parametrize("rows", [1, 2, 16, 256])
+def test_kernel_rows_split_and_join_back_in_order(rows):
+    from mjx_walker.engine.kernel import _join_rows, _split_rows
+    x = jnp.asarray(np.random.default_rng(rows).normal(size=(rows, 32)), jnp.float32)
+    parts = _split_rows(x)
+    assert len(parts) == rows and all(p.shape == (32,) for p in parts)
+    for i, p in enumerate(parts):
+        np.testing.assert_array_equal(np.asarray(p), np.asarray(x[i]))
+    np.testing.assert_array_equal(np.asarray(_join_rows(parts)), np.asarray(x))

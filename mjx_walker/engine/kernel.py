@@ -96,15 +96,56 @@ def _unpack(packed: dict, layout, n):
     return [rows[lf.kind][lf.row:lf.row + lf.size].T.reshape((n,) + lf.shape).astype(lf.dtype) for lf in layout]
 
 
-def _load(refs: dict, layout) -> list[np.ndarray]:
-    """Lane arrays of the leaves, each element a (block,) vector read from its row."""
+def _split_rows(x) -> list:
+    """The rows of a (rows, block) value as (block,) vectors (``rows`` a power of two).
+
+    Why whole blocks: one load of the block and a split in registers, not one load per row. Triton's
+    coalescing pass walks, for every memory operation, the slice of operations connected to it; with a
+    load per row (hundreds) each walk spans the kernel and the compile takes many minutes. The split
+    runs once per launch, outside the step loop."""
+    rows, blk = x.shape
+    if rows == 1:
+        return [x.reshape(blk)]
+    return [r.reshape(blk) for r in jnp.split(x, rows, axis=0)]
+
+
+def _join_rows(rows: list):
+    """(len(rows), block) from (block,) vectors (a power of two of them): pairs joined along a new last axis,
+    level by level (the joins Triton has), then one transpose."""
+    n, blk = len(rows), rows[0].shape[0]
+    if n == 1:
+        return rows[0].reshape(1, blk)
+    level = rows
+    while len(level) > 1:
+        # element i joined with element i + half: the new last axis is the highest bit left of the row index,
+        # so at the end (block, 2, ..., 2) holds the row index in binary, most significant first
+        half = len(level) // 2
+        level = [jnp.stack([level[i], level[i + half]], axis=-1) for i in range(half)]
+    return jnp.transpose(level[0].reshape(blk, n), (1, 0))
+
+
+def _arrays(rows: dict, layout) -> list[np.ndarray]:
+    """Lane arrays of the leaves, each element a (block,) vector: its row, as the leaf's dtype."""
     out = []
     for lf in layout:
         a = np.empty(lf.shape, object)
         for k, idx in enumerate(np.ndindex(lf.shape)):
-            v = refs[lf.kind][lf.row + k, :]
+            v = rows[lf.kind][lf.row + k]
             a[idx] = v if v.dtype == lf.dtype else v.astype(lf.dtype)
         out.append(a)
+    return out
+
+
+def _into_rows(rows: dict, flat, layout) -> dict:
+    """``rows`` (kind -> list of row vectors) with the rows of the leaves replaced by ``flat`` (the leaves'
+    elements in layout order), each cast to its row's dtype; rows no leaf covers (padding) kept."""
+    out = {k: list(v) for k, v in rows.items()}
+    k = 0
+    for lf in layout:
+        for j in range(lf.size):
+            v, ref_dt = flat[k], out[lf.kind][lf.row + j].dtype
+            out[lf.kind][lf.row + j] = v.astype(ref_dt) if v.dtype != ref_dt else v
+            k += 1
     return out
 
 
@@ -124,18 +165,21 @@ def _unflat(flat, layout) -> list[np.ndarray]:
     return out
 
 
-def _store(refs: dict, flat, layout, col=None):
-    k = 0
-    for lf in layout:
-        for j in range(lf.size):
-            v = flat[k]
-            k += 1
-            ref = refs[lf.kind]
-            target = v.astype(ref.dtype) if v.dtype != ref.dtype else v
-            if col is None:
-                ref[lf.row + j, :] = target
-            else:
-                ref[lf.row + j, col, :] = target
+_MOV = {np.dtype(np.float32): ("mov.f32 $0, $1;", "=f,f"), np.dtype(np.float64): ("mov.f64 $0, $1;", "=d,d"),
+        np.dtype(np.int32): ("mov.b32 $0, $1;", "=r,r")}
+
+
+def _opaque(v):
+    """``v``, through a register move the compiler cannot look into (Triton's inline PTX).
+
+    Why: the parameters are read once, before the step loop, and carried through it unchanged. Left
+    unchanged, MLIR's canonicalizer forwards such loop arguments to their initial values, and every use
+    inside the loop becomes a direct use of the parameter load (connecting the load to the whole step for
+    the slice walks above). ptxas removes the move (a copy between registers)."""
+    from jax.experimental.pallas import triton as pltriton
+    asm, constraints = _MOV[np.dtype(v.dtype)]
+    return pltriton.elementwise_inline_asm(asm, args=[v], constraints=constraints, pack=1,
+                                           result_shape_dtypes=[jax.ShapeDtypeStruct(v.shape, v.dtype)])[0]
 
 
 def block_size(cases: int, limit: int = 128) -> int:
@@ -144,11 +188,14 @@ def block_size(cases: int, limit: int = 128) -> int:
 
 
 def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
-                     lags: tuple[int, ...] = (), block: int | None = None, interpret: bool | None = None):
+                     lags: tuple[int, ...] = (), block: int | None = None, interpret: bool | None = None,
+                     poly_math: bool = True):
     """``(p, s, snap) -> (s, snap, records)``: ``make_chunk``'s chunk as one Pallas kernel (module doc).
 
     ``block``: cases per program (None: :func:`block_size`); ``interpret``: Pallas interpret mode (None:
-    on a CPU)."""
+    on a CPU); ``poly_math``: float32 sin / cos / tanh as branch-free polynomials (``lanes.POLY``: error
+    below 3e-7, against libdevice's ~300 instructions a call, which dominate the kernel's compile);
+    float64 is unaffected."""
     if w.planar is None:
         raise ValueError("the fused kernel needs sim.dynamics = 'planar' (MJX's own dynamics are not fused)")
     if recorder is not None and chunk_steps % recorder.every:
@@ -182,43 +229,59 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
             # the recorded leaves' layout, from the traced outputs (a batch of one, as _layout reads)
             rec_lay, rec_rows = _layout([jax.ShapeDtypeStruct((1,) + a.shape, a.dtype) for a in rec_closed.out_avals])
 
+        gpu = jax.devices()[0].platform == "gpu" if interpret is None else not interpret
+
         def kernel(pf, pi, cf, ci, *outs):
             of, oi = outs[0], outs[1]
-            prefs = {"f": pf, "i": pi}
-            state = _flat(_load({"f": cf, "i": ci}, c_lay), c_lay, blk)
+            crows = {"f": _split_rows(cf[...]), "i": _split_rows(ci[...])}
+            state = _flat(_arrays(crows, c_lay), c_lay, blk)
+            # the parameters: read once, carried through the loops as (rows of f, rows of i)
+            pcarry = (tuple(_split_rows(pf[...])[:p_rows["f"]]), tuple(_split_rows(pi[...])[:p_rows["i"]]))
+            keep = (lambda pc: pc) if not gpu else (lambda pc: jax.tree_util.tree_map(_opaque, pc))
 
-            def advance(flat):
-                p_arr = _load(prefs, p_lay)
-                new = lanes.run(closed, p_arr + _unflat(flat, c_lay), blk)
+            def p_arrays(pc):
+                return _arrays({"f": list(pc[0]), "i": list(pc[1])}, p_lay)
+
+            def advance(flat, pc):
+                new = lanes.run(closed, p_arrays(pc) + _unflat(flat, c_lay), blk, poly_math)
                 return _flat(new, c_lay, blk)
 
-            def steps(k, flat):
+            def steps(k, flat, pc):
                 """Up to k steps; a block whose cases have all ended stops (the step freezes them anyway)."""
                 def cond(c):
-                    i, f = c
+                    i, f, q = c
                     s_arr = _unflat(list(f), c_lay)[:n_s]
-                    stop = lanes.run(stop_closed, _load(prefs, p_lay) + s_arr, blk)[0][()]
+                    stop = lanes.run(stop_closed, p_arrays(q) + s_arr, blk, poly_math)[0][()]
                     # some case of the block still going: min over the lanes (a reduction every backend has)
                     going = jnp.min(lanes.vector(stop, blk, jnp.bool_).astype(jnp.int32)) == 0
                     return (i < k) & going
 
-                return jax.lax.while_loop(cond, lambda c: (c[0] + 1, tuple(advance(list(c[1])))),
-                                          (jnp.int32(0), tuple(flat)))[1]
+                def body(c):
+                    i, f, q = c
+                    return i + 1, tuple(advance(list(f), q)), keep(q)
+
+                out = jax.lax.while_loop(cond, body, (jnp.int32(0), tuple(flat), pc))
+                return out[1], out[2]
 
             if recorder is None:
-                state = steps(chunk_steps, state)
+                state, _ = steps(chunk_steps, state, pcarry)
             else:
                 rrefs = {"f": outs[2], "i": outs[3]}
+                rec_pad = {k: [jnp.zeros((blk,), rrefs[k].dtype)] * rrefs[k].shape[0] for k in "fi"}
 
-                def sample(j, flat):
-                    flat = steps(recorder.every, flat)
+                def sample(j, c):
+                    flat, pc = steps(recorder.every, c[0], c[1])
                     s_arr = _unflat(list(flat), c_lay)[:n_s]
-                    rec = lanes.run(rec_closed, _load(prefs, p_lay) + s_arr, blk)
-                    _store(rrefs, _flat(rec, rec_lay, blk), rec_lay, col=j)
-                    return tuple(flat)
+                    rec = lanes.run(rec_closed, p_arrays(pc) + s_arr, blk, poly_math)
+                    rows = _into_rows(rec_pad, _flat(rec, rec_lay, blk), rec_lay)
+                    for k in "fi":
+                        rrefs[k][:, j, :] = _join_rows(rows[k])
+                    return tuple(flat), keep(pc)
 
-                state = jax.lax.fori_loop(0, samples, sample, tuple(state))
-            _store({"f": of, "i": oi}, list(state), c_lay)
+                state = jax.lax.fori_loop(0, samples, sample, (tuple(state), pcarry))[0]
+            rows = _into_rows(crows, list(state), c_lay)
+            of[...] = _join_rows(rows["f"])
+            oi[...] = _join_rows(rows["i"])
 
         packed_p = {k: _pack(p_leaves, p_lay, p_rows[k], k, fdt if k == "f" else INT, blk, nblocks) for k in "fi"}
         packed_c = {k: _pack(c_leaves, c_lay, c_rows[k], k, fdt if k == "f" else INT, blk, nblocks) for k in "fi"}
@@ -230,7 +293,6 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
                 shape = (nblocks, _padded_rows(rec_rows[k]), _padded_rows(samples), blk)  # power-of-two blocks
                 out_shape.append(jax.ShapeDtypeStruct(shape, fdt if k == "f" else INT))
                 out_specs.append(pl.BlockSpec((None, shape[1], shape[2], blk), lambda j: (j, 0, 0, 0)))
-        gpu = jax.devices()[0].platform == "gpu" if interpret is None else not interpret
         kw = {}
         if gpu:
             from jax.experimental.pallas import triton as pltriton

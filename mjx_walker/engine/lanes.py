@@ -135,10 +135,67 @@ def _highest(dtype):
 _REWRITES = {"is_finite": _is_finite, "sign": _sign}
 """Element-wise primitives computed from others on vectors (the Triton lowering lacks or mistreats them)."""
 
+# -- branch-free float32 sin, cos and tanh ------------------------------------------------------------
+# On a GPU, Triton calls libdevice for sin / cos / tanh: about 300 instructions each with a slow path for
+# huge arguments (Payne-Hanek), inlined at every call. The walker's step has about 130 of them (link angles,
+# Fourier references, force-length curves), which makes the kernel several times longer to compile than
+# its arithmetic. The walker's arguments are small (|x| < 1e3 rad), so a Cody-Waite reduction to [-pi, pi],
+# a fold to [-pi/2, pi/2] and a Taylor polynomial give float32 accuracy (error < 2e-7) in about 15
+# branch-free operations. float32 only: in float64 the libdevice / XLA functions stay.
+_TWO_PI_HI = 6.28125  # 9 significant bits: k * _TWO_PI_HI is exact for |k| < 2**15
+_TWO_PI_LO = 2.0 * np.pi - 6.28125
+_SIN_TAYLOR = tuple((-1.0) ** k / float(np.prod(np.arange(1, 2 * k + 2))) for k in range(6))  # x^1 .. x^11
+_COS_TAYLOR = tuple((-1.0) ** k / float(np.prod(np.arange(1, 2 * k + 1))) for k in range(7))  # x^0 .. x^12
+
+
+def _reduce_2pi(x):
+    """x - 2 pi k in [-pi, pi] (k = round(x / 2 pi); two-part constant, so exact for |x| < 1e4)."""
+    f32 = jnp.float32
+    k = jnp.floor(x * f32(1.0 / (2.0 * np.pi)) + f32(0.5))
+    return (x - k * f32(_TWO_PI_HI)) - k * f32(_TWO_PI_LO)
+
+
+def _horner(z, coeffs):
+    acc = jnp.full_like(z, jnp.float32(coeffs[-1]))
+    for c in coeffs[-2::-1]:
+        acc = acc * z + jnp.float32(c)
+    return acc
+
+
+def poly_sin(x):
+    """sin(x) for float32 (|x| < 1e4) in branch-free operations (see above)."""
+    f32, half_pi, pi = jnp.float32, jnp.float32(np.pi / 2), jnp.float32(np.pi)
+    r = _reduce_2pi(x)
+    a = jnp.where(r > half_pi, pi - r, jnp.where(r < jnp.float32(-np.pi / 2), jnp.float32(-np.pi) - r, r))  # sin(pi - r) = sin(r)
+    return a * _horner(a * a, _SIN_TAYLOR).astype(f32)
+
+
+def poly_cos(x):
+    """cos(x) for float32 (|x| < 1e4) in branch-free operations (see above)."""
+    half_pi, pi = jnp.float32(np.pi / 2), jnp.float32(np.pi)
+    a = jnp.abs(_reduce_2pi(x))
+    far = a > half_pi
+    b = jnp.where(far, pi - a, a)  # cos(pi - a) = -cos(a)
+    c = _horner(b * b, _COS_TAYLOR)
+    return jnp.where(far, -c, c)
+
+
+def poly_tanh(x):
+    """tanh(x) for float32 as (1 - e) / (1 + e), e = exp(-2 |x|), with the sign of x (exp is cheap on a
+    GPU: one ex2 instruction and a reduction; absolute error < 2e-7)."""
+    e = jnp.exp(jnp.float32(-2.0) * jnp.abs(x))
+    y = (jnp.float32(1.0) - e) / (jnp.float32(1.0) + e)
+    return jnp.where(x < 0, -y, y)
+
+
+POLY = {"sin": poly_sin, "cos": poly_cos, "tanh": poly_tanh}
+"""float32 element-wise functions replaced by :data:`POLY` when :func:`run` is asked for ``poly_math``."""
+
 
 class _Interp:
-    def __init__(self, lanes: int):
+    def __init__(self, lanes: int, poly_math: bool = False):
         self.lanes = lanes
+        self.poly_math = poly_math
 
     # -- element-wise ----------------------------------------------------------------------------
     def apply(self, prim, params, elems, dtype):
@@ -150,6 +207,8 @@ class _Interp:
         if short is not None:
             return short
         vecs = [vector(e, self.lanes, np.asarray(e).dtype if is_const(e) else e.dtype) for e in elems]
+        if self.poly_math and prim.name in POLY and dtype == np.float32:
+            return POLY[prim.name](vecs[0])
         if prim.name in ("max", "min") and jnp.issubdtype(dtype, jnp.floating):
             # Triton lowers a float max / min to maxnum / minnum, which drop a NaN operand; XLA's propagate
             # it. Keep XLA's: where either is NaN, their sum (NaN).
@@ -422,10 +481,12 @@ def trace(fn: Callable, *example) -> tuple[jcore.ClosedJaxpr, Any]:
     return closed, jax.tree_util.tree_structure(out_shape)
 
 
-def run(closed: jcore.ClosedJaxpr, args: Sequence[np.ndarray], lanes: int) -> list[np.ndarray]:
+def run(closed: jcore.ClosedJaxpr, args: Sequence[np.ndarray], lanes: int,
+        poly_math: bool = False) -> list[np.ndarray]:
     """Evaluate the one-case jaxpr ``closed`` on lane arrays ``args`` (one per flat input, each of the
-    input's one-case shape, elements (lanes,) vectors or constants): the outputs as lane arrays."""
-    return _Interp(lanes).eval(closed.jaxpr, [const_array(c) for c in closed.consts], list(args))
+    input's one-case shape, elements (lanes,) vectors or constants): the outputs as lane arrays.
+    ``poly_math``: float32 sin / cos / tanh as the branch-free :data:`POLY` (the GPU kernel's choice)."""
+    return _Interp(lanes, poly_math).eval(closed.jaxpr, [const_array(c) for c in closed.consts], list(args))
 
 
 def from_batch(x: jax.Array) -> np.ndarray:
