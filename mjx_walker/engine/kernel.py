@@ -7,10 +7,13 @@ the equations of ``model``) becomes the body of one kernel:
 
 - the batch is laid out as structure of arrays: every scalar of every state and parameter leaf is a
   row of a (rows, cases) array, floats in one, integers and flags (as int32) in another;
-- one program runs a block of ``block`` cases; it loads its state rows into registers, steps
-  ``chunk_steps`` times in a loop inside the kernel (``lanes``: the step's jaxpr interpreted on (block,)
-  vectors, so every quantity is one register per thread), and writes the rows back once;
-- the parameters are re-read from memory where the step uses them (cached; they never change);
+- one program runs a block of ``block`` cases; it reads each packed block (parameters and state, floats
+  and integers) with one load and splits it into rows in registers, steps ``chunk_steps`` times in a
+  loop inside the kernel (``lanes``: the step's jaxpr interpreted on (block,) vectors, so every quantity
+  is one register per thread), and writes the state back with one store (a load or store per row made
+  Triton's compile take many minutes: :func:`_split_rows`);
+- the parameters are read once and carried through the loop (:func:`_opaque` says why it must look
+  changed to the compiler);
 - a block whose cases have all ended stops stepping (the step freezes an ended case, so stopping is
   exact); the engine's compaction between chunks drops ended cases as with the XLA backend;
 - with a recorder, the recorded pytree is computed in the kernel every ``every`` steps and written to
