@@ -27,6 +27,34 @@ import jax.numpy as jnp
 import numpy as np
 
 
+FAST = {"sim.dynamics": "planar", "sim.dt_s": 0.001, "sim.contact_damping": "implicit"}
+"""The fast settings both kernel benchmarks time (fig5's: planar dynamics, 1 ms, implicit ground dampers)."""
+
+
+def setup(config, sets):
+    """(cfg, walker, doc): the walker of ``config`` with :data:`FAST` and the ``--set`` overrides, and the
+    results document's header (device, jax, host, dtype, overrides)."""
+    from mjx_walker.config import walker_config as config_mod
+    from mjx_walker.model import walker
+
+    over = dict(FAST)
+    over.update(dict(config_mod.parse_override(t) for t in sets))
+    cfg = config_mod.load_config(config, over)
+    dev = jax.devices()[0]
+    doc = {"device": getattr(dev, "device_kind", str(dev)), "platform": dev.platform, "jax": jax.__version__,
+           "host": platform.node(), "dtype": str(np.dtype(walker.native_dtype())), "overrides": over}
+    return cfg, walker.make_walker(cfg), doc
+
+
+def agreement(ref, got) -> dict:
+    """How the fused chunk's end states ``got`` differ from the XLA chunk's ``ref``."""
+    return {"max_abs_qpos": float(jnp.max(jnp.abs(ref.qpos - got.qpos))),
+            "max_abs_qvel": float(jnp.max(jnp.abs(ref.qvel - got.qvel))),
+            "outcome_differs": int(jnp.sum(ref.outcome != got.outcome)),
+            "fell_xla": int(jnp.sum(ref.outcome == 1)), "fell_pallas": int(jnp.sum(got.outcome == 1)),
+            "n_hc_differs": int(jnp.sum(ref.n_hc != got.n_hc))}
+
+
 def batch_of(w, cfg, n: int, steps: int, walker, engine, push: bool = True):
     """``n`` cases in the four reset modes in turn; with ``push``, pushed from -100 to +100 N at 0.3 s (the
     agreement check: many fall), without, unpushed (the timings: every case walks every step, since a
@@ -57,19 +85,12 @@ def main() -> None:
     a = ap.parse_args()
 
     from mjx_walker import engine
-    from mjx_walker.config import walker_config as config_mod
     from mjx_walker.engine.chunk import make_chunk
     from mjx_walker.engine.kernel import block_size, make_fused_chunk
     from mjx_walker.model import walker
 
-    over = {"sim.dynamics": "planar", "sim.dt_s": 0.001, "sim.contact_damping": "implicit"}
-    over.update(dict(config_mod.parse_override(t) for t in a.set))
-    cfg = config_mod.load_config(a.config, over)
-    w = walker.make_walker(cfg)
-    dev = jax.devices()[0]
-    doc = {"device": getattr(dev, "device_kind", str(dev)), "platform": dev.platform, "jax": jax.__version__,
-           "host": platform.node(), "dtype": str(np.dtype(walker.native_dtype())), "overrides": over,
-           "rows": [], "errors": {}}
+    cfg, w, doc = setup(a.config, a.set)
+    doc.update(rows=[], errors={})
 
     def save():
         if a.out:
@@ -90,12 +111,7 @@ def main() -> None:
             got = build("pallas", a.check_steps)(p, s, None)[0]
             jax.block_until_ready(got)
             row = {"check": "pallas_vs_xla", "cases": a.check_cases, "steps": a.check_steps,
-                   "first_call_s": time.perf_counter() - t0,
-                   "max_abs_qpos": float(jnp.max(jnp.abs(ref.qpos - got.qpos))),
-                   "max_abs_qvel": float(jnp.max(jnp.abs(ref.qvel - got.qvel))),
-                   "outcome_differs": int(jnp.sum(ref.outcome != got.outcome)),
-                   "fell_xla": int(jnp.sum(ref.outcome == 1)), "fell_pallas": int(jnp.sum(got.outcome == 1)),
-                   "n_hc_differs": int(jnp.sum(ref.n_hc != got.n_hc))}
+                   "first_call_s": time.perf_counter() - t0, **agreement(ref, got)}
             doc["rows"].append(row)
             print(json.dumps(row), flush=True)
         except Exception as exc:  # noqa: BLE001 - a failure to lower is a result to report

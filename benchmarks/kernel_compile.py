@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 
 import jax
@@ -45,21 +44,16 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
 
+    from fused_step import agreement, batch_of, setup  # this folder's shared setup and check
+
     from mjx_walker import engine
-    from mjx_walker.config import walker_config as config_mod
     from mjx_walker.engine.chunk import make_chunk
     from mjx_walker.engine.kernel import block_size, make_fused_chunk
     from mjx_walker.model import walker
 
-    over = {"sim.dynamics": "planar", "sim.dt_s": 0.001, "sim.contact_damping": "implicit"}
-    over.update(dict(config_mod.parse_override(t) for t in a.set))
-    cfg = config_mod.load_config(a.config, over)
-    w = walker.make_walker(cfg)
-    dev = jax.devices()[0]
-    doc = {"device": getattr(dev, "device_kind", str(dev)), "platform": dev.platform, "jax": jax.__version__,
-           "host": platform.node(), "dtype": str(np.dtype(walker.native_dtype())), "overrides": over,
-           "backend": a.backend, "math": a.math if a.backend == "pallas" else None, "steps": a.steps,
-           "cases": a.cases, "block": (a.block or block_size(a.cases)) if a.backend == "pallas" else None}
+    cfg, w, doc = setup(a.config, a.set)
+    doc.update(backend=a.backend, math=a.math if a.backend == "pallas" else None, steps=a.steps, cases=a.cases,
+               block=(a.block or block_size(a.cases)) if a.backend == "pallas" else None)
 
     def save(**kw):
         doc.update(kw)
@@ -95,11 +89,8 @@ def main() -> None:
     save(launch_s=run, us_per_step=1e6 * run / a.steps, steps_per_s=a.cases * a.steps / run,
          walking_at_end=int(jnp.sum(x.outcome == 0)))
     if a.check_launches and a.backend == "pallas":
-        k = np.arange(a.cases)
-        pp = p.replace(reset_mode=jnp.asarray(k % 4, jnp.int32),
-                       push_force=jnp.asarray(np.linspace(-100, 100, a.cases), p.push_force.dtype),
-                       push_start=jnp.full(a.cases, int(round(0.3 / w.dt)), jnp.int32),
-                       push_steps=jnp.full(a.cases, int(round(0.1 / w.dt)), jnp.int32))
+        pp, _ = batch_of(w, cfg, a.cases, a.steps, walker, engine)
+        pp = jax.device_put(pp)
         ref_fn = jax.jit(make_chunk(w, a.steps))
         got, ref = s, s
         t0 = time.perf_counter()
@@ -107,12 +98,7 @@ def main() -> None:
             got = compiled(pp, got, None)[0]
             ref = ref_fn(pp, ref, None)[0]
         jax.block_until_ready((got, ref))
-        save(check_s=time.perf_counter() - t0, check_launches=a.check_launches,
-             max_abs_qpos=float(jnp.max(jnp.abs(ref.qpos - got.qpos))),
-             max_abs_qvel=float(jnp.max(jnp.abs(ref.qvel - got.qvel))),
-             outcome_differs=int(jnp.sum(ref.outcome != got.outcome)),
-             fell_xla=int(jnp.sum(ref.outcome == 1)), fell_pallas=int(jnp.sum(got.outcome == 1)),
-             n_hc_differs=int(jnp.sum(ref.n_hc != got.n_hc)))
+        save(check_s=time.perf_counter() - t0, check_launches=a.check_launches, **agreement(ref, got))
 
 
 if __name__ == "__main__":

@@ -140,7 +140,7 @@ _REWRITES = {"is_finite": _is_finite, "sign": _sign}
 # huge arguments (Payne-Hanek), inlined at every call. The walker's step has about 130 of them (link angles,
 # Fourier references, force-length curves), which makes the kernel several times longer to compile than
 # its arithmetic. The walker's arguments are small (|x| < 1e3 rad), so a Cody-Waite reduction to [-pi, pi],
-# a fold to [-pi/2, pi/2] and a Taylor polynomial give float32 accuracy (error < 2e-7) in about 15
+# a fold to [-pi/2, pi/2] and a Taylor polynomial give float32 accuracy (error < 3e-7) in about 15
 # branch-free operations. float32 only: in float64 the libdevice / XLA functions stay.
 _TWO_PI_HI = 6.28125  # 9 significant bits: k * _TWO_PI_HI is exact for |k| < 2**15
 _TWO_PI_LO = 2.0 * np.pi - 6.28125
@@ -164,10 +164,11 @@ def _horner(z, coeffs):
 
 def poly_sin(x):
     """sin(x) for float32 (|x| < 1e4) in branch-free operations (see above)."""
-    f32, half_pi, pi = jnp.float32, jnp.float32(np.pi / 2), jnp.float32(np.pi)
+    half_pi, pi = jnp.float32(np.pi / 2), jnp.float32(np.pi)
     r = _reduce_2pi(x)
-    a = jnp.where(r > half_pi, pi - r, jnp.where(r < jnp.float32(-np.pi / 2), jnp.float32(-np.pi) - r, r))  # sin(pi - r) = sin(r)
-    return a * _horner(a * a, _SIN_TAYLOR).astype(f32)
+    # sin(pi - r) = sin(r); -pi as its own constant (a negated constant does not lower in Triton)
+    a = jnp.where(r > half_pi, pi - r, jnp.where(r < jnp.float32(-np.pi / 2), jnp.float32(-np.pi) - r, r))
+    return a * _horner(a * a, _SIN_TAYLOR)
 
 
 def poly_cos(x):
