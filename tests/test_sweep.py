@@ -481,3 +481,25 @@ def test_shipped_fig5_agrees_with_the_reference_protocol_on_a_coarse_grid(tmp_pa
     assert c["survival_flips"] <= 0.1 * c["cases"], c
     sa = ref["outcome"].values == 0
     assert sa.any() and (~sa).any()  # the grid spans both survival and falls in the reference
+
+
+def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch, tmp_path):
+    """With the fused backend, a sweep's steady states run on XLA (``walker.steady_walker``: a few cases
+    in sequence, where the fused kernel's compile costs far more than it saves); the model is shared."""
+    cfg = config.load_config(None, {"sim.dynamics": "planar", "sim.backend": "pallas"})
+    w = walker.make_walker(cfg)
+    ws = walker.steady_walker(w)
+    assert (w.backend, ws.backend) == ("pallas", "xla") and ws.mj_model is w.mj_model and ws.planar is w.planar
+    xla = walker.make_walker(config.load_config(None, {"sim.dynamics": "planar"}))
+    assert walker.steady_walker(xla) is xla
+
+    class Seen(Exception):
+        pass
+
+    def spy(w, *args, **kwargs):
+        raise Seen(w.backend)
+
+    monkeypatch.setattr(sweep.steady_mod, "run", spy)
+    sw = sweep.load(SMOKE, ["sim.dynamics=planar", "sim.backend=pallas", "engine.precompile=false"])
+    with pytest.raises(Seen, match="^xla$"):
+        sweep.run(sw, tmp_path / "run", progress_bar=False)

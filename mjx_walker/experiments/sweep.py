@@ -598,15 +598,16 @@ def _finished(out: Path, fp: str, resume: bool, log, name: str = "results.nc"):
     return None
 
 
-def _compile_ahead(sw: Sweep, w, st, programs: engine.Programs, stack: contextlib.ExitStack, shard=None):
-    """``engine.precompile``: the steady states' program is lowered first (unless they were resumed),
-    then the rollout's buckets on a background thread while the steady states run (the rollout's
-    shapes are known before its steady states are). Returns the steady states' batch and program."""
+def _compile_ahead(sw: Sweep, w, ws, st, programs: engine.Programs, stack: contextlib.ExitStack, shard=None):
+    """``engine.precompile``: the steady states' program (of ``ws``, :func:`walker.steady_walker`) is
+    lowered first (unless they were resumed), then the rollout's buckets (of ``w``) on a background
+    thread while the steady states run (the rollout's shapes are known before its steady states are).
+    Returns the steady states' batch and program."""
     first = steady_programs = None
     if st is None:
         first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
         steady_programs = stack.enter_context(steady_mod.compile_ahead(
-            w, first, sw.spec.steady, orbit_lag_steps(sw), sw.spec.engine.unroll))
+            ws, first, sw.spec.steady, orbit_lag_steps(sw), sw.spec.engine.unroll))
     tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
     if shard is not None:
         tmpl = shard_cases(tmpl, shard)
@@ -682,11 +683,12 @@ def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, 
     if ds is not None and ds.attrs.get("fingerprint") != run_fp:
         ds = None
     first = steady_programs = None
+    ws = walker.steady_walker(w)  # one object: the steady states' programs are made for it
     if sw.spec.engine.precompile and ds is None:
-        first, steady_programs = _compile_ahead(sw, w, st, programs, stack, shard)
+        first, steady_programs = _compile_ahead(sw, w, ws, st, programs, stack, shard)
     t_steady = time.perf_counter()
     if st is None:
-        st = _steady_states(sw, w, first, steady_programs, progress_bar, log)
+        st = _steady_states(sw, ws, first, steady_programs, progress_bar, log)
         results.save_steady(out / "steady.npz", st, sw, fp)
     _warn_unconverged(sw, st, log)
     t_cases = time.perf_counter()

@@ -97,6 +97,17 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
                   planar=planar.tree(mj) if cfg.sim.dynamics == "planar" else None, backend=backend_of(cfg))
 
 
+def steady_walker(w: Walker) -> Walker:
+    """The walker that walks a sweep's or a response's steady states: ``w`` on the XLA backend.
+
+    The steady states are a few cases (one per walker and mode) walked in sequence, where the fused
+    kernel's per-step gain is small and its cost is not: with its recorder and per-step snapshots the
+    steady-state kernel took about 2 minutes to compile on an H100 host, and each fused program's
+    lowering about 5 s, against about 8 s and under 1 s for XLA's (docs/performance.md). The model is
+    shared; only the chunk backend differs, so the steady states are the same equations to rounding."""
+    return w if w.backend == "xla" else dataclasses.replace(w, backend="xla")
+
+
 def backend_of(cfg: WalkerConfig) -> str:
     """The chunk backend that ``sim.backend`` names here: 'auto' is 'pallas' on a GPU, 'xla' elsewhere."""
     if cfg.sim.backend == "auto":
