@@ -483,9 +483,12 @@ def test_shipped_fig5_agrees_with_the_reference_protocol_on_a_coarse_grid(tmp_pa
     assert sa.any() and (~sa).any()  # the grid spans both survival and falls in the reference
 
 
-def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch, tmp_path):
-    """With the fused backend, a sweep's steady states run on XLA (``walker.steady_walker``: a few cases
-    in sequence, where the fused kernel's compile costs far more than it saves); the model is shared."""
+
+@pytest.mark.parametrize("precompile", [True, False])
+def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch, tmp_path, precompile):
+    """With the fused backend, a sweep's steady states are compiled and run on XLA (``walker.steady_walker``:
+    a few cases, where the fused kernel's compile costs far more than it saves), the model shared, while
+    the grid's rollout keeps the fused backend."""
     cfg = config.load_config(None, {"sim.dynamics": "planar", "sim.backend": "pallas"})
     w = walker.make_walker(cfg)
     ws = walker.steady_walker(w)
@@ -496,10 +499,34 @@ def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch
     class Seen(Exception):
         pass
 
+    def spy(w, *args, **kwargs):  # the steady states' first use of their walker
+        raise Seen(w.backend)
+
+    made = []
+    init = engine.Programs.__init__
+
+    def programs(self, w, *args, **kwargs):
+        made.append(w.backend)
+        init(self, w, *args, **kwargs)
+
+    monkeypatch.setattr(engine.Programs, "__init__", programs)
+    monkeypatch.setattr(sweep.steady_mod, "compile_ahead" if precompile else "run", spy)
+    sw = sweep.load(SMOKE, ["sim.dynamics=planar", "sim.backend=pallas", f"engine.precompile={str(precompile).lower()}"])
+    with pytest.raises(Seen, match="^xla$"):
+        sweep.run(sw, tmp_path / "run", progress_bar=False)
+    assert made == ["pallas"]  # the rollout's programs, made before the steady states
+
+
+def test_a_responses_steady_state_walks_on_the_xla_backend(monkeypatch, tmp_path):
+    from mjx_walker.experiments import response
+
+    class Seen(Exception):
+        pass
+
     def spy(w, *args, **kwargs):
         raise Seen(w.backend)
 
-    monkeypatch.setattr(sweep.steady_mod, "run", spy)
-    sw = sweep.load(SMOKE, ["sim.dynamics=planar", "sim.backend=pallas", "engine.precompile=false"])
+    monkeypatch.setattr(response.steady_mod, "run", spy)
     with pytest.raises(Seen, match="^xla$"):
-        sweep.run(sw, tmp_path / "run", progress_bar=False)
+        response.run("default", tmp_path / "r", overrides={"sim.dynamics": "planar", "sim.backend": "pallas"},
+                     progress_bar=False)

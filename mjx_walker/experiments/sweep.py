@@ -605,7 +605,7 @@ def _compile_ahead(sw: Sweep, w, ws, st, programs: engine.Programs, stack: conte
     Returns the steady states' batch and program."""
     first = steady_programs = None
     if st is None:
-        first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
+        first = steady_mod.start(ws, sw.variants, sw.spec.modes, sw.spec.steady)
         steady_programs = stack.enter_context(steady_mod.compile_ahead(
             ws, first, sw.spec.steady, orbit_lag_steps(sw), sw.spec.engine.unroll))
     tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))

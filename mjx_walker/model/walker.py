@@ -100,11 +100,11 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
 def steady_walker(w: Walker) -> Walker:
     """The walker that walks a sweep's or a response's steady states: ``w`` on the XLA backend.
 
-    The steady states are a few cases (one per walker and mode) walked in sequence, where the fused
-    kernel's per-step gain is small and its cost is not: with its recorder and per-step snapshots the
-    steady-state kernel took about 2 minutes to compile on an H100 host, and each fused program's
-    lowering about 5 s, against about 8 s and under 1 s for XLA's (docs/performance.md). The model is
-    shared; only the chunk backend differs, so the steady states are the same equations to rounding."""
+    The steady states are one small batch (a case per walker and mode), where the fused kernel's
+    per-step gain is small and its cost is not: with its recorder and per-step snapshots the
+    steady-state kernel took about 2 minutes to compile on an H100 host and about 5 s to lower, against
+    about 7 s of compile and under 1 s of lowering for XLA's (docs/performance.md). The model is shared;
+    only the chunk backend differs, so the steady states are the same equations to rounding."""
     return w if w.backend == "xla" else dataclasses.replace(w, backend="xla")
 
 
