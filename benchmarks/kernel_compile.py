@@ -89,10 +89,9 @@ def main() -> None:
     save(launch_s=run, us_per_step=1e6 * run / a.steps, steps_per_s=a.cases * a.steps / run,
          walking_at_end=int(jnp.sum(x.outcome == 0)))
     if a.check_launches and a.backend == "pallas":
-        pp, _ = batch_of(w, cfg, a.cases, a.steps, walker, engine)
-        pp = jax.device_put(pp)
+        pp, sp = jax.device_put(batch_of(w, cfg, a.cases, a.steps, walker, engine))
         ref_fn = jax.jit(make_chunk(w, a.steps))
-        got, ref = s, s
+        got, ref = sp, sp
         t0 = time.perf_counter()
         for _ in range(a.check_launches):
             got = compiled(pp, got, None)[0]

@@ -483,6 +483,13 @@ def test_shipped_fig5_agrees_with_the_reference_protocol_on_a_coarse_grid(tmp_pa
     assert sa.any() and (~sa).any()  # the grid spans both survival and falls in the reference
 
 
+class _Backend(Exception):
+    """Raised by :func:`_raise_backend` with the chunk backend of the walker it was handed."""
+
+
+def _raise_backend(w, *args, **kwargs):  # stands in for the steady states' first use of their walker
+    raise _Backend(w.backend)
+
 
 @pytest.mark.parametrize("precompile", [True, False])
 def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch, tmp_path, precompile):
@@ -495,13 +502,6 @@ def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch
     assert (w.backend, ws.backend) == ("pallas", "xla") and ws.mj_model is w.mj_model and ws.planar is w.planar
     xla = walker.make_walker(config.load_config(None, {"sim.dynamics": "planar"}))
     assert walker.steady_walker(xla) is xla
-
-    class Seen(Exception):
-        pass
-
-    def spy(w, *args, **kwargs):  # the steady states' first use of their walker
-        raise Seen(w.backend)
-
     made = []
     init = engine.Programs.__init__
 
@@ -510,9 +510,9 @@ def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch
         init(self, w, *args, **kwargs)
 
     monkeypatch.setattr(engine.Programs, "__init__", programs)
-    monkeypatch.setattr(sweep.steady_mod, "compile_ahead" if precompile else "run", spy)
+    monkeypatch.setattr(sweep.steady_mod, "compile_ahead" if precompile else "run", _raise_backend)
     sw = sweep.load(SMOKE, ["sim.dynamics=planar", "sim.backend=pallas", f"engine.precompile={str(precompile).lower()}"])
-    with pytest.raises(Seen, match="^xla$"):
+    with pytest.raises(_Backend, match="^xla$"):
         sweep.run(sw, tmp_path / "run", progress_bar=False)
     assert made == ["pallas"]  # the rollout's programs, made before the steady states
 
@@ -520,13 +520,7 @@ def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch
 def test_a_responses_steady_state_walks_on_the_xla_backend(monkeypatch, tmp_path):
     from mjx_walker.experiments import response
 
-    class Seen(Exception):
-        pass
-
-    def spy(w, *args, **kwargs):
-        raise Seen(w.backend)
-
-    monkeypatch.setattr(response.steady_mod, "run", spy)
-    with pytest.raises(Seen, match="^xla$"):
+    monkeypatch.setattr(response.steady_mod, "run", _raise_backend)
+    with pytest.raises(_Backend, match="^xla$"):
         response.run("default", tmp_path / "r", overrides={"sim.dynamics": "planar", "sim.backend": "pallas"},
                      progress_bar=False)
