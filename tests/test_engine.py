@@ -120,7 +120,7 @@ def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
     assert again.info["precompile_misses"] == 0 and progs.misses == 0
     np.testing.assert_array_equal(again.state.qpos, ref.state.qpos)
     # a program lowered in the background is the one the calling thread lowers (same persistent-cache key)
-    assert progs.get(args[-1])[1].as_text() == progs.jitted.lower(*args[-1]).as_text()
+    assert progs.get(args[-1])[1].as_text() == progs._lower(args[-1]).as_text()
     with pytest.raises(ValueError, match="another walker"):
         engine.rollout(walker.make_walker(default_cfg), p, s, 3000, programs=progs, **kw)
     progs.close()
@@ -130,6 +130,55 @@ def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
     big = [1000, 500, 250]
     assert lead(ahead_args(p, s, None, big, devs, None)) == big
     assert lead(ahead_args(p, s, None, big, devs, 256)) == [256, 250]
+
+
+def test_stored_programs_are_read_back_and_compute_the_same(dw, default_cfg, tmp_path):
+    """A program exported to the store by one run is read back by the next (no tracing, no lowering of the
+    chunk) and computes the same arrays, records and snapshots included, as the program lowered plainly;
+    a changed setup or walker is another key, a damaged file is made again."""
+    from mjx_walker.engine import program_store
+    from mjx_walker.engine.chunk import Recorder, lean_sample
+
+    p = _pushed_batch(default_cfg, [0.0, -3000.0, 40.0], stop_s=0.3)
+    s = engine.init_batch(dw, p)
+    rec = Recorder(10, lean_sample)
+    setup = (100, rec, (0, 5))
+    run = lambda progs: engine.rollout(dw, p, s, 300, chunk_steps=100, recorder=rec, snapshot=(0, 5),
+                                       programs=progs)
+    plain = run(engine.Programs(dw, *setup, store=None))
+    first, second = program_store.Store(tmp_path), program_store.Store(tmp_path)
+    made = run(engine.Programs(dw, *setup, store=first))
+    again = run(engine.Programs(dw, *setup, store=second))
+    assert (first.saved, first.loaded, second.saved, second.loaded) == (1, 0, 0, 1)
+    assert len(list(tmp_path.glob("*" + program_store.SUFFIX))) == 1
+    for res in (made, again):
+        got, ref = (res.state, res.snapshot, res.records), (plain.state, plain.snapshot, plain.records)
+        assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(ref) and plain.records
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
+            np.testing.assert_array_equal(a, b)
+    # read back, the chunk is not traced at all
+    progs = engine.Programs(dw, *setup, store=program_store.Store(tmp_path))
+    progs.chunk = progs.jitted = None
+    np.testing.assert_array_equal(run(progs).state.qpos, plain.state.qpos)
+    assert progs.store.loaded == 1
+    # a recorder that is not the package's own function is not stored (the key could not follow its code)
+    mine = Recorder(10, lambda w, q, x: {"qpos": x.qpos})
+    fourth = program_store.Store(tmp_path)
+    engine.rollout(dw, p, s, 100, chunk_steps=100, recorder=mine, programs=engine.Programs(dw, 100, mine, store=fourth))
+    assert (fourth.saved, fourth.loaded) == (0, 0)
+    # what the key depends on: the chunk setup, the walker's compiled sections, the arguments' shapes
+    sig = lambda n: engine.programs._signature(tuple(engine.abstract(t, n, engine.Devices()) for t in (p, s)))
+    key = first.key(dw, (100, rec, (0, 5), 1), sig(3))
+    assert key == second.key(dw, (100, rec, (0, 5), 1), sig(3))
+    other = walker.make_walker(config.load_config(REPO / "configs" / "default.toml", {"joints.viscosity_knee_Nms": 3.0}))
+    assert len({key, first.key(dw, (200, rec, (0, 5), 1), sig(3)), first.key(dw, (100, None, (0, 5), 1), sig(3)),
+                first.key(dw, (100, rec, (0, 5), 1), sig(4)), first.key(other, (100, rec, (0, 5), 1), sig(3))}) == 5
+    for f in tmp_path.glob("*" + program_store.SUFFIX):
+        f.write_bytes(b"not a program")
+    third = program_store.Store(tmp_path)
+    remade = run(engine.Programs(dw, *setup, store=third))
+    assert (third.saved, third.loaded) == (1, 0)
+    np.testing.assert_array_equal(remade.state.qpos, plain.state.qpos)
 
 
 @pytest.mark.slow

@@ -164,6 +164,30 @@ def test_fused_kernel_records_and_stops_blocks_whose_cases_ended():
     assert np.asarray(got[0].step)[:32].max() < 70 and np.asarray(got[0].step)[32:].min() == 200
 
 
+@pytest.mark.slow
+def test_fused_rollout_keeps_one_bucket_and_reorders_it_in_place():
+    """With the fused backend, a compacting rollout runs one program: its batch keeps its size, the cases
+    still running are put first when they are spread over twice the blocks they need, and the results
+    equal the XLA backend's compacting rollout (cases are independent, so order changes nothing)."""
+    from mjx_walker import engine
+
+    cfg = config.load_config(None, FAST)
+    fused = walker.make_walker(config.load_config(None, dict(FAST, **{"sim.backend": "pallas"})))
+    w = walker.make_walker(cfg)
+    n = 260  # three blocks of 128
+    p, s = _cases(cfg, w, n)
+    # every case but every 20th ends at its own step in 55..94: the running ones are spread over all
+    # three blocks, and the ended ones differ, so a case put in another's place would show
+    k = np.arange(n)
+    p = p.replace(stop_step=np.where(k % 20 == 0, 400, 55 + k % 40).astype(np.int32))
+    kw = dict(chunk_steps=50, compact=True, min_bucket=8)
+    ref = engine.rollout(w, p, s, 400, **kw)
+    got = engine.rollout(fused, p, s, 400, **kw)
+    assert len(set(ref.info["batch_sizes"])) > 1 and set(got.info["batch_sizes"]) == {n}
+    assert got.info["compactions"] == 1
+    assert_trees_equal(ref.state, got.state, atol=1e-8)
+
+
 _LOWER = r"""
 import json, re, sys
 import jax, numpy as np
@@ -185,10 +209,13 @@ cfg = config.load_config(None, json.loads(sys.argv[1]))
 w = walker.make_walker(cfg)
 p = batch([walker.params_from_config(cfg, xp=np)] * 200)
 s = init_batch(w, p)
-fn = jax.jit(make_fused_chunk(w, 100, Recorder(10, lean_sample), lags=(0,), interpret=False))
-ex = export.export(fn, platforms=("cuda",),
-                   disabled_checks=[export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(p, s, (s,))
-txt = ex.mlir_module()
+chunk = make_fused_chunk(w, 100, Recorder(10, lean_sample), lags=(0,), interpret=False)
+leaves, tree = jax.tree_util.tree_flatten((p, s, (s,)))
+flat = jax.jit(lambda *xs: jax.tree_util.tree_leaves(chunk(*jax.tree_util.tree_unflatten(tree, xs))))
+ex = export.export(flat, platforms=("cuda",),
+                   disabled_checks=[export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(*leaves)
+# as the program store keeps it: serialized, read back
+txt = export.deserialize(bytearray(ex.serialize())).mlir_module()
 print(json.dumps({"dtype": str(s.qpos.dtype), "calls": re.findall(r"custom_call @([\w$.]+)", txt),
                   "warps": re.findall(r"num_warps = (\d+)", txt), "grid": re.findall(r"grid_x = (\d+)", txt),
                   "loop": "scf" in txt and "while" in txt, "modules": len(asm),
@@ -200,8 +227,9 @@ print(json.dumps({"dtype": str(s.qpos.dtype), "calls": re.findall(r"custom_call 
 def test_fused_kernel_lowers_to_one_triton_kernel_for_cuda():
     """Without a GPU: the chunk (friction, delays, a recorder; float32, as on a GPU) lowers for CUDA to one
     Pallas Triton kernel (two programs of 128 cases for 200 cases) holding the step loop, and no other
-    custom call (the rest is the packing of states, XLA's). What remains unchecked here is Triton's compile
-    to PTX on the device."""
+    custom call (the rest is the packing of states, XLA's), also after a round trip through the serialized
+    form the program store keeps (``engine.program_store``). What remains unchecked here is Triton's
+    compile to PTX on the device."""
     import json
     import os
     import subprocess

@@ -76,11 +76,14 @@ class Plan:
     sizes: list
 
 
-def plan(B: int, devices=None, min_bucket: int | None = None) -> Plan:
+def plan(B: int, devices=None, min_bucket: int | None = None, single: bool = False) -> Plan:
     """The :class:`Plan` of a batch of ``B`` cases over ``devices`` (default: all local devices);
-    compaction stops at ``min_bucket`` cases (None or 0: :data:`MIN_BUCKET`)."""
+    compaction stops at ``min_bucket`` cases (None or 0: :data:`MIN_BUCKET`); ``single``: one bucket,
+    the whole batch (the fused backend's, whose compaction reorders cases in place: ``loop.rollout``)."""
     d = Devices(devices)
     Bp = pad_to(B, d.n)
+    if single:
+        return Plan(d, Bp, [Bp])
     return Plan(d, Bp, bucket_sizes(Bp, d.n, min_bucket or MIN_BUCKET["cpu" if d.cpu else "gpu"]))
 
 

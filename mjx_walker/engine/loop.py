@@ -12,7 +12,10 @@ chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap
   start from), or with ``snapshot=(0, k, ...)`` one state per lag: the latest state k steps after a
   right heel contact (the reference the early acceptance compares a pushed case with);
 - compact (``compact=True``): gather the cases still running into a smaller batch (sizes halve, so at
-  most log2(B) shapes are compiled) so ended cases cost nothing further;
+  most log2(B) shapes are compiled) so ended cases cost nothing further; with the fused backend
+  (``sim.backend = "pallas"``) the batch keeps its size and its cases are reordered on the device,
+  the running ones first, so one program serves the whole rollout and the kernel's blocks of ended
+  cases stop (``engine.kernel``);
 - checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
   SIGTERM; ``rollout(..., checkpoint=path, resume=True)`` continues from it and ends with the same arrays as an
   uninterrupted run (same chunks, same batch shapes, same lanes);
@@ -54,7 +57,7 @@ class RolloutResult:
     Attributes:
       state: final :class:`State` (case axis first); snapshot: state at each case's latest right heel
         contact (or None); records: dict of arrays (case, sample, ...) or None; info: timings and counts
-        (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``steps_computed`` (case-steps the device
+        (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``compactions``, ``steps_computed`` (case-steps the device
         stepped, padding and frozen cases included), ``steps_decided`` (case-steps the cases needed),
         ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``).
     """
@@ -122,6 +125,18 @@ class _HostBatch:
         self.cur_idx = np.concatenate([active, np.repeat(filler, target - len(active))])
         self.n_valid = len(active)
 
+    def reorder(self, ended: np.ndarray, bp, bs, bsn):
+        """The one bucket of the fused backend with its running cases first: a permutation on the devices
+        (the bucket keeps every case, ended ones frozen at its end, so nothing goes back to the host)."""
+        t0 = time.perf_counter()
+        order = np.concatenate([np.flatnonzero(~ended), np.flatnonzero(ended)])
+        out = self.dev.fix(_permute(bp, bs, bsn, self.dev.put(order.astype(np.int32))))
+        jax.block_until_ready(out)
+        # only now: an interrupt before this line leaves cur_idx matching the unpermuted bucket it saves
+        self.cur_idx = self.cur_idx[order]
+        self.info["transfer_s"] += time.perf_counter() - t0
+        return out
+
     def save(self, path: Path, fingerprint: str, k: int) -> None:
         ckpt_mod.save(path, fingerprint, self.s, self.snap, self.cur_idx, self.n_valid, k)
 
@@ -130,6 +145,14 @@ class _HostBatch:
         self.s, self.snap = saved["state"], saved["snapshot"]
         self.cur_idx, self.n_valid = saved["cur_idx"], saved["n_valid"]
         return saved["chunk"]
+
+
+@jax.jit
+def _permute(p, s, snap, order):
+    """The batch's cases in ``order`` (on the device)."""
+    n = order.shape[0]
+    return jax.tree_util.tree_map(lambda x: jnp.take(x, order, axis=0) if x.ndim and x.shape[0] == n else x,
+                                  (p, s, snap))
 
 
 class _Stepper:
@@ -209,7 +232,8 @@ def _programs_for(w, programs: Programs | None, setup: tuple) -> tuple[Programs,
 def _new_info(devices: Devices, k0: int, t_wall: float) -> dict:
     return {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
             "devices": [str(d) for d in devices.devices], "blocks": 1, "resumed_at_chunk": k0,
-            "transfer_s": 0.0, "chunk_run_s": [], "active_per_chunk": [], "start_t": t_wall, "chunk_end_t": []}
+            "transfer_s": 0.0, "chunk_run_s": [], "active_per_chunk": [], "start_t": t_wall, "chunk_end_t": [],
+            "compactions": 0}
 
 
 def _note_chunk(info: dict, run_s: float, n: int, chunk_steps: int) -> None:
@@ -220,6 +244,17 @@ def _note_chunk(info: dict, run_s: float, n: int, chunk_steps: int) -> None:
     info["chunks"] += 1
     info["steps_computed"] += n * chunk_steps
     info["batch_sizes"].append(n)
+
+
+def _scattered(ended: np.ndarray, n_active: int) -> bool:
+    """Whether the fused kernel's running cases would fill at most half as many blocks of its cases put
+    first as they touch where they are (then the rollout reorders its one bucket in place: blocks whose
+    cases have all ended stop stepping, ``engine.kernel``, so fewer blocks hold the GPU's work)."""
+    from mjx_walker.engine.kernel import block_size
+
+    blk = block_size(len(ended))
+    touched = len(np.unique(np.flatnonzero(~ended) // blk))
+    return 2 * max(1, -(-n_active // blk)) <= touched
 
 
 def _progress_info(B, hb: _HostBatch, ended, run, step_now, start_step, need, w, k, n_chunks, n_now) -> dict:
@@ -284,7 +319,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     if chunk_steps is None:
         chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
     B = int(np.shape(s.step)[0])
-    pl = plan(B, devices, min_bucket)
+    fused = w.backend == "pallas"
+    pl = plan(B, devices, min_bucket, single=fused)
     lags = snapshot_lags(snapshot)
     info = _new_info(pl.devices, 0, t_wall)
     hb = _HostBatch(p, s, lags, B, pl.Bp, pl.devices, info)
@@ -328,10 +364,14 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 if stop_when_done and n_active == 0:
                     break
                 target = min(sz for sz in pl.sizes if sz >= max(n_active, 1))
-                if compact and n_active <= n_now // 2 and target < n_now:
+                if compact and fused and _scattered(ended, n_active):
+                    bp, bs, bsn = hb.reorder(ended, bp, bs, bsn)
+                    info["compactions"] += 1
+                elif compact and not fused and n_active <= n_now // 2 and target < n_now:
                     hb.scatter_back(bs, bsn)
                     hb.compact(ended, target)
                     bp, bs, bsn = hb.upload()
+                    info["compactions"] += 1
                 if ckpt is not None and time.perf_counter() - last_ckpt >= checkpoint_s and k < n_chunks:
                     hb.scatter_back(bs, bsn)
                     hb.save(ckpt, fingerprint, k)

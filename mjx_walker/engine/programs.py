@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import threading
 import time
+import warnings
 from typing import Any
 
 import jax
 import numpy as np
 
+from mjx_walker.engine import program_store
 from mjx_walker.engine.chunk import Recorder, make_chunk, snapshot_lags
 from mjx_walker.engine.devices import abstract, pad_to, plan
 from mjx_walker.model import walker
@@ -68,6 +70,9 @@ class Programs:
     first bucket's chunks); lowering in the background also frees the caller at once (tracing is
     Python, the steady states' host loop mostly waits on the device).
 
+    ``store``: where programs are kept traced and lowered between runs (:mod:`~mjx_walker.engine.program_store`;
+    "default": under JAX's persistent compilation cache where it is on; None: nowhere).
+
     ``compile_s``: the sum of every program's own compile latency (programs compiled side by side each
     count their own wall time, so this is more than the CPU time when they contend); ``caller_s``: the
     time :meth:`ahead` kept its caller lowering (not in the background); ``misses``: programs compiled
@@ -77,10 +82,15 @@ class Programs:
     """
 
     def __init__(self, w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
-                 lags: tuple[int, ...] = (), unroll: int = 1):
+                 lags: tuple[int, ...] = (), unroll: int = 1, store: "program_store.Store | None | str" = "default"):
         self.w = w
         self.setup = (chunk_steps, recorder, tuple(lags), unroll)
-        self.jitted = jax.jit(chunk_program(w, chunk_steps, recorder, tuple(lags), unroll))
+        self.chunk = chunk_program(w, chunk_steps, recorder, tuple(lags), unroll)
+        self.jitted = jax.jit(self.chunk)
+        if store == "default":
+            root = program_store.default_root()
+            store = program_store.Store(root) if root is not None else None
+        self.store = store
         self._futures: dict[tuple, Any] = {}
         self._pool = None
         self._lowerer = None  # the one thread that lowers programs compiled ahead in the background
@@ -97,10 +107,40 @@ class Programs:
             self.compile_s += t1 - t0
             self.events.append((what, n, t0, t1, threading.current_thread().name))
 
+    def _out_tree(self, args):
+        """The pytree structure of the chunk's result ``(s, snap, records)`` for ``args``, without tracing
+        the chunk (the recorder's sample traced on one case)."""
+        p, s, snap = args
+        recorder = self.setup[1]
+        rec = None
+        if recorder is not None:
+            case = lambda t: jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x)[1:], x.dtype), t)
+            rec = jax.eval_shape(lambda q, x: recorder.fn(self.w, q, x), case(p), case(s))
+        return jax.tree_util.tree_structure((s, snap, rec))
+
+    def _stored(self, args) -> bool:
+        """Whether this program goes through the store: one is set and the batch is in this process
+        (a jax.distributed job's programs span processes: lowered as without a store)."""
+        if self.store is None or not program_store.storable_recorder(self.setup[1]):
+            return False
+        return all(d.process_index == jax.process_index() for x in jax.tree_util.tree_leaves(args)
+                   if getattr(x, "sharding", None) is not None for d in x.sharding.device_set)
+
     def _lower(self, args):
         t0 = time.perf_counter()
         with _LOWERING:  # one lowering at a time in the process, whichever thread asks
-            lowered = self.jitted.lower(*args)
+            lowered = None
+            if self._stored(args):
+                key = self.store.key(self.w, self.setup, _signature(args))
+                try:
+                    lowered = self.store.lower(self.chunk, args, self._out_tree(args), key)
+                except Exception as e:  # e.g. a custom call jax.export refuses: lower it as without a store
+                    self.store.failed.append(f"{type(e).__name__}: {str(e)[:300]}")
+                    if len(self.store.failed) == 1:
+                        warnings.warn(f"a chunk program could not be kept in the program store ({self.store.root}); "
+                                      f"lowered as usual: {self.store.failed[0]}", RuntimeWarning, stacklevel=2)
+            if lowered is None:
+                lowered = self.jitted.lower(*args)
         self._note("lower", _cases(args), t0)
         return lowered
 
@@ -185,7 +225,7 @@ def compile_ahead(programs: Programs, p, s, snapshot=None, *, compact: bool = Fa
     programs=programs)`` with these arguments will need (``p``, ``s``: the batch, or arrays of its
     shapes and dtypes; ``snapshot``: the rollout's ``snapshot`` argument; ``background``: lower them in
     a thread too, see :meth:`Programs.ahead`)."""
-    pl = plan(int(np.shape(s.step)[0]), devices, min_bucket)
+    pl = plan(int(np.shape(s.step)[0]), devices, min_bucket, single=programs.w.backend == "pallas")
     snap = tuple(s for _ in snapshot_lags(snapshot)) or None
     programs.ahead(ahead_args(p, s, snap, pl.sizes if compact else [pl.Bp], pl.devices, max_block),
                    background=background)

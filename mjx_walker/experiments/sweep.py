@@ -665,8 +665,18 @@ def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume
                 timeline=_timeline(t0, st.info, res.info, programs, steady_programs),
                 steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
                 steady_precompile_misses=st.info.get("precompile_misses", 0),
-                peak_bytes=engine.peak_device_bytes())
+                peak_bytes=engine.peak_device_bytes(),
+                program_store={k: sum(_store_count(q, k) for q in (programs, steady_programs))
+                               for k in ("loaded", "saved", "failed")})
     return results.build(sw, st, cases, res.state, info, fp)
+
+
+def _store_count(programs, what: str) -> int:
+    store = getattr(programs, "store", None)
+    if store is None:
+        return 0
+    v = getattr(store, what)
+    return len(v) if isinstance(v, list) else int(v)
 
 
 def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, str], resume: bool,

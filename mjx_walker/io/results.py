@@ -179,6 +179,8 @@ def _run_attrs(sw, cases, final, info: dict, fp: str) -> dict:
         "resumed_at_chunk": int(info.get("resumed_at_chunk", 0)), "transfer_s": float(info.get("transfer_s", 0.0)),
         "accept_on_orbit": int(spec.engine.accept_on_orbit), "steps_decided": int(info.get("steps_decided", 0)),
         "peak_device_bytes": float(info["peak_bytes"]) if info.get("peak_bytes") is not None else np.nan,
+        # programs read from / written to the program store (engine.program_store), and not storable
+        **{f"programs_{k}": int(info.get("program_store", {}).get(k, 0)) for k in ("loaded", "saved", "failed")},
     }
 
 
