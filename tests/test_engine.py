@@ -132,6 +132,24 @@ def test_programs_compiled_ahead_are_the_ones_used(dw, default_cfg):
     assert lead(ahead_args(p, s, None, big, devs, 256)) == [256, 250]
 
 
+def test_fused_bucket_is_reordered_only_where_running_cases_touch_twice_the_blocks_they_need():
+    """The fused backend's in-place reorder rule (blocks of 128 cases for 384): two running cases in two
+    blocks need one, so reorder; in one block, no; 129 running cases spread over three blocks need two,
+    and 2 x 2 > 3, so no; nothing running: nothing to reorder for."""
+    from mjx_walker.engine.loop import _scattered
+
+    ended = np.ones(384, bool)
+    ended[[0, 200]] = False
+    assert _scattered(ended, 2)
+    ended = np.ones(384, bool)
+    ended[[0, 5]] = False
+    assert not _scattered(ended, 2)
+    ended = np.ones(384, bool)
+    ended[::2][:129] = False  # cases 0, 2, ..., 256: blocks 0, 1 and 2
+    assert (~ended).sum() == 129 and not _scattered(ended, 129)
+    assert not _scattered(np.ones(384, bool), 0)
+
+
 def test_stored_programs_are_read_back_and_compute_the_same(dw, default_cfg, tmp_path):
     """A program exported to the store by one run is read back by the next (no tracing, no lowering of the
     chunk) and computes the same arrays, records and snapshots included, as the program lowered plainly;
