@@ -26,12 +26,15 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 
 import jax
 
+from mjx_walker.config.outputs import atomic_write
+
 SUFFIX = ".jaxexport"
+COUNTS = ("loaded", "saved", "failed")
+"""What :meth:`Store.counts` reports (a sweep's results record each as ``programs_<name>``)."""
 _TRITON = "__gpu$xla.gpu.triton"  # the fused kernel's custom call: ours, compiled on this machine's jaxlib
 
 
@@ -102,6 +105,10 @@ class Store:
         self.saved = 0
         self.failed: list[str] = []
 
+    def counts(self) -> dict:
+        """Programs read, written and not storable so far (:data:`COUNTS`)."""
+        return {"loaded": self.loaded, "saved": self.saved, "failed": len(self.failed)}
+
     def key(self, w, setup: tuple, signature: tuple) -> str:
         chunk_steps, recorder, lags, unroll = setup
         dev = jax.devices()[0]
@@ -139,15 +146,8 @@ class Store:
                 *leaves)
             if seen[0] != out_tree:
                 raise AssertionError(f"stored program's result structure {seen[0]} is not {out_tree}")
-            self.root.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=self.root, prefix=path.name, suffix=".tmp")
-            try:
-                with os.fdopen(fd, "wb") as fh:
-                    fh.write(ex.serialize())
-                os.replace(tmp, path)  # whole or absent, also with two runs writing at once
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
+            data = ex.serialize()
+            atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))  # whole or absent, also with two runs writing
             self.saved += 1
 
         def call(*a):

@@ -33,6 +33,7 @@ import numpy as np
 from mjx_walker import __version__
 from mjx_walker.config import walker_config as config_mod
 from mjx_walker import engine
+from mjx_walker.engine import program_store
 from mjx_walker.model import walker
 from mjx_walker.config.walker_config import ConfigError
 
@@ -96,7 +97,7 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
            # engine.precompile: compile_s is the wait for compiles, compile_work_s their own sum
            "compile_work_s": float(a.get("compile_work_s", float("nan"))), "precompile": int(a.get("precompile", 0)),
            "precompile_misses": int(a.get("precompile_misses", 0)), "unroll": int(sw.spec.engine.unroll),
-           **{f"programs_{k}": int(a.get(f"programs_{k}", 0)) for k in ("loaded", "saved", "failed")},
+           **{f"programs_{k}": int(a.get(f"programs_{k}", 0)) for k in program_store.COUNTS},
            "steady_precompile_misses": int(a.get("steady_precompile_misses", 0)),
            **{k: float(a.get(k, float("nan"))) for k in ("prepare_s", "steady_call_s", "cases_s", "rollout_wall_s")},
            "write_s": wall - float(a.get("wall_s", float("nan"))),  # results, boundaries, the plot

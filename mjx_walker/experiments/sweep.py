@@ -43,7 +43,7 @@ from mjx_walker.experiments import bisect as boundary
 from mjx_walker.config import walker_config as config_mod
 from mjx_walker import engine
 from mjx_walker.config import outputs
-from mjx_walker.engine import progress
+from mjx_walker.engine import program_store, progress
 from mjx_walker.config import schema
 from mjx_walker.engine import steady as steady_mod
 from mjx_walker.model import walker
@@ -666,17 +666,14 @@ def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume
                 steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
                 steady_precompile_misses=st.info.get("precompile_misses", 0),
                 peak_bytes=engine.peak_device_bytes(),
-                program_store={k: sum(_store_count(q, k) for q in (programs, steady_programs))
-                               for k in ("loaded", "saved", "failed")})
+                program_store=_store_counts(programs, steady_programs))
     return results.build(sw, st, cases, res.state, info, fp)
 
 
-def _store_count(programs, what: str) -> int:
-    store = getattr(programs, "store", None)
-    if store is None:
-        return 0
-    v = getattr(store, what)
-    return len(v) if isinstance(v, list) else int(v)
+def _store_counts(*programs) -> dict:
+    """The program store's counts (``program_store.COUNTS``) summed over these programs (None: none)."""
+    stores = [q.store for q in programs if q is not None and q.store is not None]
+    return {k: sum(s.counts()[k] for s in stores) for k in program_store.COUNTS}
 
 
 def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, str], resume: bool,

@@ -42,6 +42,7 @@ from mjx_walker import __version__
 from mjx_walker.config import walker_config as config_mod
 from mjx_walker.config.outputs import atomic_write
 from mjx_walker.config.walker_config import ConfigError
+from mjx_walker.engine import program_store
 from mjx_walker.model.state import NO_STEP, Outcome, TALLY_CONTACTS
 from mjx_walker.analysis.limits import boundaries  # noqa: F401 (part of this module's API)
 
@@ -180,7 +181,7 @@ def _run_attrs(sw, cases, final, info: dict, fp: str) -> dict:
         "accept_on_orbit": int(spec.engine.accept_on_orbit), "steps_decided": int(info.get("steps_decided", 0)),
         "peak_device_bytes": float(info["peak_bytes"]) if info.get("peak_bytes") is not None else np.nan,
         # programs read from / written to the program store (engine.program_store), and not storable
-        **{f"programs_{k}": int(info.get("program_store", {}).get(k, 0)) for k in ("loaded", "saved", "failed")},
+        **{f"programs_{k}": int(info.get("program_store", {}).get(k, 0)) for k in program_store.COUNTS},
     }
 
 
