@@ -11,6 +11,19 @@ mu_k = mu_s - 0.1; the proprioceptive and the motor delay raised alone (1, 2, 3,
 delay raised to 40 and 60 ms; slower activation dynamics (20 / 80 ms).
 
     python benchmarks/human_limits.py --config configs/human.toml --out docs/results/human_cpu_f64/limits
+
+``--grid feedforward``: instead, a walker with a feedforward pattern (``[feedforward]``) at feedback
+shares 1, 0.7, 0.5 and 0.3, each without delay, with a proprioceptive delay of 5, 10 or 20 ms, a
+motor delay of 10 ms, and both 20 / 10 ms:
+
+    python benchmarks/human_limits.py --grid feedforward --config configs/calibration/human_feedforward_s050.toml \
+        --seconds 20 --out docs/results/human_cpu_f64/feedforward_limits
+
+``--grid beyond``: for a walker that already carries the human delays, lower friction (0.7 / 0.6 to 0.3 / 0.2),
+longer proprioceptive (25, 30, 40 ms), motor (15, 20 ms) and contact (40, 60 ms) delays, slower activation:
+
+    python benchmarks/human_limits.py --grid beyond --config configs/calibration/human_feedforward_delays_stage2_best.toml \
+        --out docs/results/human_delays_feedforward/limits
 """
 
 from __future__ import annotations
@@ -30,6 +43,21 @@ SETTINGS += [(f"motor {d} ms", {"delays.motor_ms": float(d)}) for d in (1, 2, 3,
 SETTINGS += [(f"contact {d} ms", {"delays.contact_ms": float(d)}) for d in (40, 60)]
 SETTINGS += [("activation 20 / 80 ms", {"activation.tau_rise_ms": 20.0, "activation.tau_fall_ms": 80.0})]
 
+DELAYS = [("no delay", {}), ("proprioceptive 5 ms", {"delays.proprioceptive_ms": 5.0}),
+          ("proprioceptive 10 ms", {"delays.proprioceptive_ms": 10.0}),
+          ("proprioceptive 20 ms", {"delays.proprioceptive_ms": 20.0}), ("motor 10 ms", {"delays.motor_ms": 10.0}),
+          ("proprioceptive 20 ms, motor 10 ms", {"delays.proprioceptive_ms": 20.0, "delays.motor_ms": 10.0})]
+FEEDFORWARD = [(f"share {sh}, {name}", {"feedforward.share": sh, **ov}) for sh in (1.0, 0.7, 0.5, 0.3)
+               for name, ov in DELAYS]
+BEYOND = [("as calibrated", {})]
+BEYOND += [(f"friction {s:.1f} / {s - 0.1:.1f}", {"ground.mu_static": round(s, 1), "ground.mu_sliding": round(s - 0.1, 1)})
+           for s in (0.7, 0.5, 0.4, 0.3)]
+BEYOND += [(f"proprioceptive {d} ms", {"delays.proprioceptive_ms": float(d)}) for d in (25, 30, 40)]
+BEYOND += [(f"motor {d} ms", {"delays.motor_ms": float(d)}) for d in (15, 20)]
+BEYOND += [(f"contact {d} ms", {"delays.contact_ms": float(d)}) for d in (40, 60)]
+BEYOND += [("activation 20 / 80 ms", {"activation.tau_rise_ms": 20.0, "activation.tau_fall_ms": 80.0})]
+GRIDS = {"limits": SETTINGS, "feedforward": FEEDFORWARD, "beyond": BEYOND}
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -37,7 +65,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--settle", type=float, default=10.0)
     ap.add_argument("--out", required=True, help="output stem: writes STEM.json and STEM.csv")
+    ap.add_argument("--grid", choices=sorted(GRIDS), default="limits", help="which settings (module docstring)")
     a = ap.parse_args()
+    settings = GRIDS[a.grid]
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -48,7 +78,7 @@ def main() -> None:
     buffer = {"delays.buffer_ms": 80.0}  # one compiled history for every setting of the batch
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
-        for i, (_, ov) in enumerate(SETTINGS):
+        for i, (_, ov) in enumerate(settings):
             d = copy.deepcopy(base)
             for k, v in {**ov, **buffer}.items():
                 wc.set_dotted(d, k, v)
@@ -57,7 +87,7 @@ def main() -> None:
             paths[-1].write_text(wc.dumps_toml(d))
         res = check_modes([str(p) for p in paths], a.seconds, a.settle)
     rows = []
-    for (name, ov), r in zip(SETTINGS, res):
+    for (name, ov), r in zip(settings, res):
         gx = r["grf_x_bars"]
         row = {"setting": name, "overrides": ov, "accepted": bool(r["accepted"]),
                "walked_s": r["survived_s"], "grf_x_bars_ok": bool(r["grf_x_bars_ok"]),

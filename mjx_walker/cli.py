@@ -23,6 +23,10 @@ def _num(lo, hi, unit, option, lo_open=False):
     return schema.arg_type({"kind": "number", "lo": lo, "hi": hi, "unit": unit, "lo_open": lo_open}, option)
 
 
+def _int(lo, hi, option):
+    return schema.arg_type({"kind": "integer", "lo": lo, "hi": hi, "unit": ""}, option)
+
+
 def _precision(name: str) -> None:
     import jax
 
@@ -105,6 +109,17 @@ def _add_walk_and_response(sub) -> None:
     _add_precision(w)
     w.add_argument("--no-figures", action="store_true", help="skip fig3/fig4")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    ff = sub.add_parser("feedforward", help="fit a walker's own eq. (5) excitation as a feedforward pattern of its "
+                        "phase, from a walk run; writes the walker TOML with [feedforward]")
+    ff.add_argument("run", help="a `mjx-walker walk --out DIR` run directory (walked without proprioceptive or "
+                    "motor delay)")
+    ff.add_argument("--harmonics", type=_int(1, 30, "--harmonics"), default=12, help="Fourier harmonics [1, 30]")
+    ff.add_argument("--share", type=_num(0, 1, "", "--share"), default=1.0,
+                    help="feedback's share of the command written to the config [0, 1] (1: eq. 5 alone)")
+    ff.add_argument("--window", type=_num(0, 3600, "s", "--window", lo_open=True), default=10.0,
+                    help="fit the last this many recorded seconds (0, 3600]")
+    ff.add_argument("--out", required=True, help="walker TOML to write")
 
     r = sub.add_parser("response", help="one pushed case beside the unpushed one (paper Fig. 6)")
     r.add_argument("--config", default=None, help="walker TOML or shipped name (default: default)")
@@ -437,6 +452,15 @@ def _merge(args) -> int:
     return 0
 
 
+def _feedforward(args) -> int:
+    from mjx_walker.experiments import feedforward
+
+    report = feedforward.write(args.run, args.out, args.harmonics, args.share, args.window)
+    print(json.dumps(report))
+    print(f"wrote {Path(args.out).resolve()}")
+    return 0
+
+
 def _plot(args) -> int:
     from mjx_walker.io import plots, results
 
@@ -457,7 +481,7 @@ def _plot(args) -> int:
 
 
 COMMANDS = {"sweep": _sweep, "merge": _merge, "plot": _plot, "compare": _compare, "findings": _findings,
-            "walk": _walk, "response": _response, "modes": _modes, "ablate": _ablate, "calibrate": _calibrate,
+            "walk": _walk, "feedforward": _feedforward, "response": _response, "modes": _modes, "ablate": _ablate, "calibrate": _calibrate,
             "bench": _bench}
 
 

@@ -294,3 +294,23 @@ def test_kernel_rows_split_and_join_back_in_order(rows):
     for i, p in enumerate(parts):
         np.testing.assert_array_equal(np.asarray(p), np.asarray(x[i]))
     np.testing.assert_array_equal(np.asarray(_join_rows(parts)), np.asarray(x))
+
+
+@pytest.mark.slow
+def test_fused_kernel_equals_the_xla_chunk_with_a_feedforward():
+    """The pattern and the blend inside the fused kernel (interpret mode): 32 cases, shares 0.2..1, 40 steps."""
+    rng = np.random.default_rng(0)
+    pattern = {f"feedforward.{m}": [0.2] + [float(x) for x in 0.1 * rng.standard_normal(4)] for m in config.MUSCLES}
+    cfg = config.load_config(None, dict(FAST, **pattern, **{"feedforward.harmonics": 2, "feedforward.share": 0.5}))
+    w = walker.make_walker(cfg)
+    p1 = walker.params_from_config(cfg, xp=np)
+    p = batch([p1] * 32)
+    p = p.replace(ff_share=np.linspace(0.2, 1.0, 32), reset_mode=(np.arange(32) % 4).astype(np.int32))
+    s = init_batch(w, p)
+    ref = jax.jit(make_chunk(w, 40))(p, s, None)
+    got = jax.jit(make_fused_chunk(w, 40, block=32))(p, s, None)
+    for x, y in zip(jax.tree_util.tree_leaves(ref[0]), jax.tree_util.tree_leaves(got[0])):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-8)
+    # the share reached the muscles: different shares, different activations
+    act = np.asarray(ref[0].act)
+    assert np.abs(act[0] - act[-1]).max() > 1e-3

@@ -544,14 +544,20 @@ def test_walker_config_leaf_mutations(data):
     where = _dotted(path)
     cfg, msg = _load(config.config_from_dict, d)
     note(f"{where} = {_short(value)}: {msg}")
-    meta = config.field_spec(where)
+    if isinstance(path[-1], int):  # an element of a list field (a feedforward pattern): a number of its range
+        listed = _dotted(path[:-1])
+        meta = dict(config.field_spec(listed), kind="number")
+        stored = lambda c: _get_attr(c, listed)[path[-1]]
+    else:
+        meta = config.field_spec(where)
+        stored = lambda c: _get_attr(c, where)
     if _ok_alone(value, meta) is False:
         assert cfg is None and where in msg, msg
     if cfg is None:
         _names_something(msg)
         return
     _valid_walker(cfg)
-    _check_field(meta, _get_attr(cfg, where), value)
+    _check_field(meta, stored(cfg), value)
 
 
 @given(st.data())

@@ -4,7 +4,7 @@ Every physical parameter of the walker lives in a TOML file under ``configs/``; 
 hard-coded in the model modules. The TOML tables mirror the dataclass tree (``[body]``, ``[joints]``,
 ``[ground]``, ``[muscles.IL]`` ...). Loading checks every key: an unknown key is an error with a
 did-you-mean suggestion, a missing key is an error (tables added after the first release --
-``[push]``, ``[delays]``, ``[activation]`` and a few keys -- have documented defaults), a value outside
+``[push]``, ``[delays]``, ``[activation]``, ``[feedforward]`` and a few keys -- have documented defaults), a value outside
 its range is an error naming the field, the value and the range, and cross-checks refuse configs
 that make the model meaningless (a heel point in front of the ankle, a contact threshold above body
 weight, a time that is not a whole number of steps). Nothing is clamped or rounded silently.
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from mjx_walker.config import schema
-from mjx_walker.config.schema import ConfigError, choice, flag, integer, number, table
+from mjx_walker.config.schema import ConfigError, choice, flag, integer, number, numbers, table
 
 __all__ = ["ConfigError", "WalkerConfig", "MUSCLES", "JOINTS", "RESET_MODES", "load_config", "load_dict",
            "config_from_dict", "resolve_config", "steps_of"]
@@ -281,6 +281,33 @@ class ActivationConfig:
     tau_fall_ms: float = number(0, 1000, "ms", "time constant while activation falls", lo_open=True, default=40.0)
 
 
+def _pattern(muscle: str) -> Any:
+    return numbers(-100, 100, "", f"{muscle}'s feedforward excitation: Fourier coefficients a0, a1..aH (cos), "
+                   "b1..bH (sin) of the leg's phase, 2 harmonics + 1 of them", min_len=0, max_len=61, default=())
+
+
+@dataclasses.dataclass(frozen=True)
+class FeedforwardConfig:
+    """A phase-driven feedforward excitation beside eq. (5)'s feedback (beyond the paper, off by default).
+
+    u_m = clip((1 - share) u_ff,m(phi) + share u_fb,m, 0, 1), u_fb,m eq. (5)'s PD term before its clip,
+    u_ff,m(phi) a Fourier series of the leg's own phase (the pattern formation layer of the two-level
+    CPG, driven by the rhythm generator). share = 1 (or harmonics = 0) is the paper's eq. (5)."""
+
+    harmonics: int = integer(0, 30, "", "Fourier harmonics of the patterns (a compiled size; 0: no feedforward)",
+                             default=0)
+    share: float = number(0, 1, "", "feedback's share of the command (1: eq. 5 alone)", default=1.0)
+    IL: tuple = _pattern("IL")
+    GM: tuple = _pattern("GM")
+    VA: tuple = _pattern("VA")
+    BFS: tuple = _pattern("BFS")
+    TA: tuple = _pattern("TA")
+    SO: tuple = _pattern("SO")
+    RF: tuple = _pattern("RF")
+    BFL: tuple = _pattern("BFL")
+    GC: tuple = _pattern("GC")
+
+
 @dataclasses.dataclass(frozen=True)
 class WalkerConfig:
     body: BodyConfig = table()
@@ -297,6 +324,7 @@ class WalkerConfig:
     push: PushConfig = table(default=PushConfig())
     delays: DelaysConfig = table(default=DelaysConfig())
     activation: ActivationConfig = table(default=ActivationConfig())
+    feedforward: FeedforwardConfig = table(default=FeedforwardConfig())
 
     def muscle(self, name: str) -> MuscleConfig:
         return getattr(self.muscles, name)
@@ -341,6 +369,18 @@ class WalkerConfig:
             if getattr(d, k) > d.buffer_ms:
                 raise ConfigError(f"delays.{k} = {getattr(d, k)} ms: must be <= delays.buffer_ms = {d.buffer_ms} ms "
                                   "(the history the compiled model keeps)")
+        ff = self.feedforward
+        n = 2 * ff.harmonics + 1
+        for m in MUSCLES:
+            got = len(getattr(ff, m))
+            if ff.harmonics and got != n:
+                raise ConfigError(f"feedforward.{m}: must list 2 feedforward.harmonics + 1 = {n} coefficients, got {got}")
+            if not ff.harmonics and got:
+                raise ConfigError(f"feedforward.{m}: lists {got} coefficients but feedforward.harmonics = 0 (no "
+                                  "feedforward): set harmonics (allowed: 1 to 30) or remove the list")
+        if not ff.harmonics and ff.share != 1.0:
+            raise ConfigError(f"feedforward.share = {ff.share}: without a pattern (feedforward.harmonics = 0) it "
+                              "must be 1 (eq. 5 alone)")
 
 
 def config_from_dict(data: Mapping[str, Any]) -> WalkerConfig:

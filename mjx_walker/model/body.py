@@ -157,8 +157,9 @@ def index(mj: mujoco.MjModel) -> Index:
 MODEL_SECTIONS = ("body", "joints", "sim")
 """Config sections that define the compiled MuJoCo model's dynamics (the ground values in the MJCF
 only place a visual box). Cases that share these sections share one compiled model."""
-MODEL_KEYS = ("delays.buffer_ms",)
-"""Single keys outside those sections that set a compiled size (the delay history length)."""
+MODEL_KEYS = ("delays.buffer_ms", "feedforward.harmonics")
+"""Single keys outside those sections that set a compiled size (the delay history length, the
+feedforward patterns' length)."""
 
 
 def is_model_key(key: str) -> bool:
@@ -168,7 +169,7 @@ def is_model_key(key: str) -> bool:
 
 def model_key(cfg: WalkerConfig) -> tuple:
     """What two configs must share to run on one compiled walker."""
-    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS) + (cfg.delays.buffer_ms,)
+    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS) + (cfg.delays.buffer_ms, cfg.feedforward.harmonics)
 
 
 def build(cfg: WalkerConfig, fixed_trunk: bool = False) -> tuple[mujoco.MjModel, Index]:

@@ -8,12 +8,39 @@ reference joint angles at the leg's phase (``reference.desired_angles``).
 from __future__ import annotations
 
 from mjx_walker.model import muscles
-from mjx_walker.model._xp import namespace
+from mjx_walker.model._xp import namespace, usum
+
+
+def feedback(L, L_dot, L_star, l_bar, kappa, sigma, v_max):
+    """Eq. (5)'s PD term before its clip. L, L_dot, L_star: (..., 9) in m, m/s; returns (..., 9)."""
+    return kappa * (L - L_star) / l_bar + sigma * L_dot / v_max
 
 
 def activation(L, L_dot, L_star, l_bar, kappa, sigma, v_max):
     """Eq. (5). L, L_dot, L_star: (..., 9) in m, m/s; returns (..., 9) in [0, 1]."""
-    u = kappa * (L - L_star) / l_bar + sigma * L_dot / v_max
+    u = feedback(L, L_dot, L_star, l_bar, kappa, sigma, v_max)
+    return namespace(u).clip(u, 0.0, 1.0)
+
+
+def feedforward(coef, phi):
+    """u_ff(phi): the feedforward excitation of each leg at its own phase (beyond the paper).
+
+    coef: (2H+1, 9) Fourier coefficients (a0, a1..aH on cos k phi, b1..bH on sin k phi); phi: (...,)
+    rad; returns (..., 9), unclipped (``command`` clips the sum)."""
+    n = (coef.shape[-2] - 1) // 2
+    xp = namespace(phi, coef)
+    k = xp.arange(1, n + 1, dtype=coef.dtype)
+    kp = phi[..., None, None] * k[:, None]  # (..., H, 1)
+    a, b = coef[..., 1:n + 1, :], coef[..., n + 1:, :]
+    return coef[..., 0, :] + usum(xp.cos(kp) * a, -2) + usum(xp.sin(kp) * b, -2)
+
+
+def command(fb, ff, share):
+    """The muscle command with a feedforward pattern: clip((1 - share) u_ff + share u_fb, 0, 1).
+
+    share = 1 is eq. (5); share = 0 the pattern alone. Only the feedback part sees the proprioceptive
+    delay (it is computed from the delayed lengths); both see the motor delay."""
+    u = (1.0 - share) * ff + share * fb
     return namespace(u).clip(u, 0.0, 1.0)
 
 

@@ -98,6 +98,9 @@ class WalkerParams(_Replace):
       delay_prop, delay_contact, delay_motor: () int32 delays in steps (<= the compiled history);
       delay_start: () int32 step from which the delays and activation dynamics act (before: none).
       act_dynamics: () 0/1 first-order activation dynamics on; tau_rise, tau_fall: () s.
+      ff_coef: (2H+1, 9) Fourier coefficients of the feedforward excitation in the leg's phase (a0, cos,
+        sin); H = 0 (``feedforward.harmonics``, a compiled size): (1, 9) zeros, unused, eq. (5) alone.
+      ff_share: () feedback's share of the command (``controller.command``).
       init_phase (rad), init_vx, init_vz (m/s), init_pitch (rad), init_height (m),
       init_jv_scale: () initial state (see ``walker.init_state``).
     """
@@ -157,6 +160,8 @@ class WalkerParams(_Replace):
     act_dynamics: Any
     tau_rise: Any
     tau_fall: Any
+    ff_coef: Any
+    ff_share: Any
     init_phase: Any
     init_vx: Any
     init_vz: Any

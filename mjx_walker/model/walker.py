@@ -168,10 +168,18 @@ def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: fl
         delay_start=i(0),
         act_dynamics=f(1.0 if ac.dynamics else 0.0), tau_rise=f(ac.tau_rise_ms / 1000.0),
         tau_fall=f(ac.tau_fall_ms / 1000.0),
+        ff_coef=f(feedforward_coef(cfg.feedforward)), ff_share=f(cfg.feedforward.share),
         init_phase=f(2 * math.pi * ini.phase_cycle), init_vx=f(ini.root_vx_m_s), init_vz=f(ini.root_vz_m_s),
         init_pitch=f(ini.hat_pitch_rad), init_height=f(ini.height_offset_m),
         init_jv_scale=f(ini.joint_velocity_scale),
     )
+
+
+def feedforward_coef(ff) -> np.ndarray:
+    """The (2H+1, 9) coefficient array of ``[feedforward]`` (muscles in ``MUSCLES`` order); H = 0: (1, 9) zeros."""
+    if not ff.harmonics:
+        return np.zeros((1, len(MUSCLES)))
+    return np.array([getattr(ff, m) for m in MUSCLES], dtype=float).T
 
 
 def with_reset(p: WalkerParams, reset: str | int, start_step: int) -> WalkerParams:
@@ -294,10 +302,15 @@ def muscle_state(p: WalkerParams, theta, theta_dot):
 
 
 def excitation(p: WalkerParams, L, L_dot, phi):
-    """Eq. (5) for both legs from (possibly delayed) muscle lengths and rates, (2, 9) in [0, 1]."""
+    """Eq. (5) for both legs from (possibly delayed) muscle lengths and rates, (2, 9) in [0, 1]; with a
+    feedforward pattern (``p.ff_coef`` longer than one row, a static shape) blended with it
+    (``controller.command``)."""
     th_star, _ = reference_angles(p, phi)
     L_star = controller.desired_length(th_star, p.l_bar, p.arms, p.theta_bar)
-    return controller.activation(L, L_dot, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
+    if p.ff_coef.shape[-2] == 1:  # no feedforward: the paper's eq. (5), the same operations as always
+        return controller.activation(L, L_dot, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
+    fb = controller.feedback(L, L_dot, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
+    return controller.command(fb, controller.feedforward(p.ff_coef, phi), p.ff_share)
 
 
 # ------------------------------------------------------------------------------------------------
