@@ -9,7 +9,7 @@ pattern's Fourier basis, and move the pattern ``--gamma`` of the way toward it:
 - ``--target eq5``: eq. 5's full-gain command clip(u_fb) at the states walked (the same fixed point, a
   larger step).
 
-u_fb is eq. 5's PD term at the recorded (undelayed) state. Prints one row per iteration (outcome, fall
+Both are ``walker.excitation`` at the recorded (undelayed) states (``feedforward.excitation_at``). Prints one row per iteration (outcome, fall
 time, joint RMS) and stops at the first fall; writes every iteration's config and a JSON of the rows.
 
     python benchmarks/feedforward_learning.py --config configs/calibration/human_feedforward_delays_stage2_best.toml \\
@@ -36,13 +36,12 @@ def main() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
     import numpy as np
 
     from mjx_walker.cli import main as cli
     from mjx_walker.config import walker_config as wc
-    from mjx_walker.experiments.feedforward import basis
-    from mjx_walker.model import controller, walker
+    from mjx_walker.experiments.feedforward import basis, excitation_at
+    from mjx_walker.model import walker
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -61,24 +60,15 @@ def main() -> None:
             break
         raw = wc.load_dict(cfg_path)
         cfg = wc.config_from_dict(raw)
-        w, p = walker.make_walker(cfg), walker.params_from_config(cfg)
         d = np.load(run / "trajectory.npz")
         keep = d["t"] >= d["t"][-1] - 10.0
-
-        def fb_of(q, v, ph):
-            th, thd = walker.leg_angles(w, q, v)
-            L, Ld = walker.muscle_state(p, th, thd)
-            th_star, _ = walker.reference_angles(p, ph)
-            L_star = controller.desired_length(th_star, p.l_bar, p.arms, p.theta_bar)
-            return controller.feedback(L, Ld, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
-
-        fb = np.asarray(jax.vmap(fb_of)(*(jnp.asarray(d[n][keep]) for n in ("qpos", "qvel", "phi")))).reshape(-1, 9)
+        # the walker's own command (its share) or eq. 5's (share 1) at the states walked
+        target = excitation_at(cfg, d["qpos"][keep], d["qvel"][keep], d["phi"][keep],
+                               share=None if a.target == "command" else 1.0).reshape(-1, 9)
         phi = d["phi"][keep].reshape(-1)
         X = basis(phi, cfg.feedforward.harmonics)
         coef = walker.feedforward_coef(cfg.feedforward)
         ff = X @ coef
-        s = cfg.feedforward.share
-        target = np.clip((1 - s) * ff + s * fb, 0, 1) if a.target == "command" else np.clip(fb, 0, 1)
         delta, *_ = np.linalg.lstsq(X, target - np.clip(ff, 0, 1), rcond=None)
         rows[-1]["mean_abs_target_minus_pattern"] = float(np.abs(target - np.clip(ff, 0, 1)).mean())
         new = coef + a.gamma * delta

@@ -45,7 +45,7 @@ import numpy as np
 from mjx_walker.engine import checkpoint as ckpt_mod
 from mjx_walker.engine.chunk import Recorder, snapshot_lags, chunking
 from mjx_walker.engine.devices import CPU_SAFE_BLOCK, Devices, pad_to, plan, take
-from mjx_walker.engine.programs import Programs, ahead_args, has_lapack
+from mjx_walker.engine.programs import Programs, ahead_args, has_lapack, in_place
 from mjx_walker.model import walker
 from mjx_walker.model.state import State, WalkerParams, done
 
@@ -319,7 +319,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     if chunk_steps is None:
         chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
     B = int(np.shape(s.step)[0])
-    fused = w.backend == "pallas"
+    fused = in_place(w)
     pl = plan(B, devices, min_bucket, single=fused)
     lags = snapshot_lags(snapshot)
     info = _new_info(pl.devices, 0, t_wall)

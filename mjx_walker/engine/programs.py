@@ -219,13 +219,19 @@ def ahead_args(p, s, snap, sizes, devices, max_block) -> list[tuple]:
     return out
 
 
+def in_place(w: walker.Walker) -> bool:
+    """Whether a rollout of ``w`` keeps one bucket and compacts it in place (the fused backend: its
+    ended blocks stop inside the kernel, ``loop.rollout``), rather than one bucket per size."""
+    return w.backend == "pallas"
+
+
 def compile_ahead(programs: Programs, p, s, snapshot=None, *, compact: bool = False, devices=None,
                   min_bucket: int | None = None, max_block: int | None = None, background: bool = False) -> None:
     """Start compiling, in ``programs``' threads, every program a later ``rollout(w, p, s, ...,
     programs=programs)`` with these arguments will need (``p``, ``s``: the batch, or arrays of its
     shapes and dtypes; ``snapshot``: the rollout's ``snapshot`` argument; ``background``: lower them in
     a thread too, see :meth:`Programs.ahead`)."""
-    pl = plan(int(np.shape(s.step)[0]), devices, min_bucket, single=programs.w.backend == "pallas")
+    pl = plan(int(np.shape(s.step)[0]), devices, min_bucket, single=in_place(programs.w))
     snap = tuple(s for _ in snapshot_lags(snapshot)) or None
     programs.ahead(ahead_args(p, s, snap, pl.sizes if compact else [pl.Bp], pl.devices, max_block),
                    background=background)

@@ -236,12 +236,17 @@ def main(args) -> list[dict]:
         if cfg.sim.contact_damping == "implicit" or (sw is not None and sw.variants[0].sim.contact_damping == "implicit"):
             raise ConfigError("--mujoco-c with sim.contact_damping = implicit: the MuJoCo C baseline steps the ground "
                               "dampers explicitly (mj_step), so it is not the same integrator; pass --mujoco-c 0")
+        from mjx_walker.experiments import baseline
+
         for what, c in (("--set", cfg), ("the --sweep row", sw.variants[0] if sw is not None else None)):
-            if c is not None and (c.feedforward.harmonics or c.delays.proprioceptive_ms or c.delays.motor_ms
-                                  or c.delays.contact_ms or c.activation.dynamics):
+            try:  # the baselines' own rule, on the walker's parameters, before anything runs
+                if c is not None:
+                    baseline.refuse_unsupported(walker.params_from_config(c, xp=np))
+            except ValueError as exc:
                 raise ConfigError(f"--mujoco-c with {what}'s walker: it has a feedforward pattern, delays or activation "
-                                  "dynamics, which the MuJoCo C baseline does not model (allowed: feedforward.harmonics "
-                                  "= 0, delays.* = 0, activation.dynamics = false); pass --mujoco-c 0")
+                                  f"dynamics, which the MuJoCo C baseline does not model ({exc}; allowed: "
+                                  "feedforward.harmonics = 0, delays.* = 0, activation.dynamics = false); pass "
+                                  "--mujoco-c 0") from None
     rows: list[dict] = []
     meta = {"mjx_walker_version": __version__, "jax_version": jax.__version__, "host": platform.node(),
             "cpu_count": os.cpu_count(), "date": datetime.datetime.now().isoformat(timespec="seconds")}

@@ -70,19 +70,21 @@ def _covered(phi: np.ndarray, harmonics: int, window_s: float) -> None:
                           "lower --harmonics")
 
 
-def _excitation(run: Path, cfg, d, keep):
+def excitation_at(cfg, qpos, qvel, phi, share: float | None = None) -> np.ndarray:
+    """The command ``walker.excitation`` gives at recorded states (n, nq), (n, nv), phases (n, 2): (n, 2, 9),
+    from the undelayed lengths; ``share``: with that feedback share instead of the config's (1: eq. 5)."""
     w = walker.make_walker(cfg)
     p = walker.params_from_config(cfg)
+    if share is not None:
+        p = p.replace(ff_share=jnp.asarray(share, p.ff_share.dtype))
 
-    def u_of(qpos, qvel, phi):
-        th, th_dot = walker.leg_angles(w, qpos, qvel)
+    def u_of(q, v, ph):
+        th, th_dot = walker.leg_angles(w, q, v)
         L, L_dot = walker.muscle_state(p, th, th_dot)
-        return walker.excitation(p, L, L_dot, phi)
+        return walker.excitation(p, L, L_dot, ph)
 
     dt = p.f_max.dtype
-    u = jax.vmap(u_of)(jnp.asarray(d["qpos"][keep], dt), jnp.asarray(d["qvel"][keep], dt),
-                       jnp.asarray(d["phi"][keep], dt))
-    return np.asarray(d["phi"][keep]).reshape(-1), np.asarray(u).reshape(-1, len(MUSCLES))
+    return np.asarray(jax.vmap(u_of)(jnp.asarray(qpos, dt), jnp.asarray(qvel, dt), jnp.asarray(phi, dt)))
 
 
 def excitation_of_run(run: Path, window_s: float, harmonics: int | None = None):
@@ -91,8 +93,8 @@ def excitation_of_run(run: Path, window_s: float, harmonics: int | None = None):
     raw, cfg, d, keep = _read_run(run, window_s)
     if harmonics is not None:
         _covered(np.asarray(d["phi"][keep]).reshape(-1), harmonics, window_s)
-    phi, u = _excitation(run, cfg, d, keep)
-    return raw, phi, u
+    u = excitation_at(cfg, d["qpos"][keep], d["qvel"][keep], d["phi"][keep])
+    return raw, np.asarray(d["phi"][keep]).reshape(-1), u.reshape(-1, len(MUSCLES))
 
 
 def fit(run: str | Path, harmonics: int, share: float, window_s: float = 10.0):

@@ -671,7 +671,7 @@ def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume
 
 
 def _store_counts(*programs) -> dict:
-    """The program store's counts (``program_store.COUNTS``) summed over these programs (None: none)."""
+    """The program store's counts (``program_store.COUNTS``) summed over these programs (None, or no store: 0)."""
     stores = [q.store for q in programs if q is not None and q.store is not None]
     return {k: sum(s.counts()[k] for s in stores) for k in program_store.COUNTS}
 
