@@ -22,7 +22,7 @@ Two bounds per joint: every muscle crossing it unsaturated (the largest gains), 
 muscle (one side of an agonist-antagonist pair saturated at 0, as during most of a stride). Then, with the
 gains scaled by g (kappa and sigma together), the g at which the loop carries 20 ms.
 
-    python benchmarks/delay_margin.py --config configs/human.toml --out docs/results/human_cpu_f64/delay_margin.json
+    python benchmarks/delay_margin.py --config configs/human_nodelay.toml --out docs/results/human_cpu_f64/delay_margin.json
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def delay_margin(K: float, D: float, J: float, b: float, tau_a: float) -> tuple[
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/human.toml")
+    ap.add_argument("--config", default="configs/human_nodelay.toml")
     ap.add_argument("--target-ms", type=float, default=20.0)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()

@@ -7,7 +7,7 @@ one sigma0 step of the shipped searches), its largest single difference beside i
 each walker from each ``--ref`` and the pairwise matrix; ``--out`` writes them as JSON.
 
     python benchmarks/ensemble_diversity.py --spec configs/calibration/human_stage2_calibrate.toml \\
-        --ref configs/default.toml --ref configs/human.toml configs/human.toml configs/human_ensemble/*.toml --out FILE
+        --ref configs/default.toml --ref configs/human_nodelay.toml configs/human_nodelay.toml configs/human_ensemble/*.toml --out FILE
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ Settings: the config as it is; stick/slip friction (mu_s, mu_k) lowered in steps
 mu_k = mu_s - 0.1; the proprioceptive and the motor delay raised alone (1, 2, 3, 5 ms); the foot-contact
 delay raised to 40 and 60 ms; slower activation dynamics (20 / 80 ms).
 
-    python benchmarks/human_limits.py --config configs/human.toml --out docs/results/human_cpu_f64/limits
+    python benchmarks/human_limits.py --config configs/human_nodelay.toml --out docs/results/human_cpu_f64/limits
 
 ``--grid feedforward``: instead, a walker with a feedforward pattern (``[feedforward]``) at feedback
 shares 1, 0.7, 0.5 and 0.3, each without delay, with a proprioceptive delay of 5, 10 or 20 ms, a
@@ -24,6 +24,13 @@ longer proprioceptive (25, 30, 40 ms), motor (15, 20 ms) and contact (40, 60 ms)
 
     python benchmarks/human_limits.py --grid beyond --config configs/calibration/human_feedforward_delays_stage2_best.toml \
         --out docs/results/human_delays_feedforward/limits
+
+``--grid loops``: for a walker with per-loop delays (``delays.*_loop_ms``) and the trunk-pitch term (``[trunk]``):
+the term switched off, the hip, knee and ankle loops at 10, 20 and 40 ms (twice Geyer & Herr's) alone and together, a motor delay on top, the uniform human
+delays (20 / 10 ms) in place of the loops, lower friction, a 40 ms contact delay, slower activation:
+
+    python benchmarks/human_limits.py --grid loops --config configs/human.toml \
+        --out docs/results/human_delays_trunk/limits
 """
 
 from __future__ import annotations
@@ -56,12 +63,24 @@ BEYOND += [(f"proprioceptive {d} ms", {"delays.proprioceptive_ms": float(d)}) fo
 BEYOND += [(f"motor {d} ms", {"delays.motor_ms": float(d)}) for d in (15, 20)]
 BEYOND += [(f"contact {d} ms", {"delays.contact_ms": float(d)}) for d in (40, 60)]
 BEYOND += [("activation 20 / 80 ms", {"activation.tau_rise_ms": 20.0, "activation.tau_fall_ms": 80.0})]
-GRIDS = {"limits": SETTINGS, "feedforward": FEEDFORWARD, "beyond": BEYOND}
+LOOPS = [("as calibrated", {}), ("trunk term off (kp = kd = 0)", {"trunk.kp": 0.0, "trunk.kd": 0.0})]
+LOOPS += [(f"{j} loop {d:g} ms", {f"delays.{j}_loop_ms": d}) for j, d in (("hip", 10.0), ("knee", 20.0), ("ankle", 40.0))]
+LOOPS += [("loops 10 / 20 / 40 ms", {"delays.hip_loop_ms": 10.0, "delays.knee_loop_ms": 20.0,
+                                      "delays.ankle_loop_ms": 40.0}),
+          ("loops + motor 10 ms", {"delays.motor_ms": 10.0}),
+          ("uniform 20 / 10 ms in place of the loops", {"delays.hip_loop_ms": 0.0, "delays.knee_loop_ms": 0.0,
+                                                       "delays.ankle_loop_ms": 0.0, "delays.proprioceptive_ms": 20.0,
+                                                       "delays.motor_ms": 10.0})]
+LOOPS += [(f"friction {s:.1f} / {s - 0.1:.1f}", {"ground.mu_static": round(s, 1), "ground.mu_sliding": round(s - 0.1, 1)})
+          for s in (0.7, 0.5, 0.4, 0.3)]
+LOOPS += [("contact 40 ms", {"delays.contact_ms": 40.0}),
+          ("activation 20 / 80 ms", {"activation.tau_rise_ms": 20.0, "activation.tau_fall_ms": 80.0})]
+GRIDS = {"limits": SETTINGS, "feedforward": FEEDFORWARD, "beyond": BEYOND, "loops": LOOPS}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/human.toml")
+    ap.add_argument("--config", default="configs/human_nodelay.toml")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--settle", type=float, default=10.0)
     ap.add_argument("--out", required=True, help="output stem: writes STEM.json and STEM.csv")

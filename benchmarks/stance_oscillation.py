@@ -6,7 +6,7 @@ its extremes and sign changes (``analysis.gait.sign_phases``, as the horizontal-
 position at heel contact while it is below ground, and its correlation with F_x (an anchored spring
 gives F_x = -k_x dx: a correlation near -1). Prints a JSON line; ``--out`` writes it.
 
-    mjx-walker walk --config configs/human.toml --reset none --seconds 20 --out runs/walk_human --no-figures
+    mjx-walker walk --config configs/human_nodelay.toml --reset none --seconds 20 --out runs/walk_human --no-figures
     python benchmarks/stance_oscillation.py runs/walk_human/trajectory.npz --out FILE
 """
 

@@ -301,3 +301,28 @@ def test_overrides_are_checked_together(tmp_path):
         else:
             with pytest.raises(ConfigError, match="sim.backend"):
                 calibrate.load_spec(p)
+
+
+def test_a_scale_of_a_pattern_multiplies_every_coefficient_and_set_is_refused(tmp_path):
+    """kind 'scale' on a list-valued key (a muscle's feedforward pattern) multiplies each element by the
+    factor; the start (u of factor 1) is the base pattern itself; kind 'set' of a list is an error."""
+    base_cfg = ROOT / "configs" / "calibration" / "human_feedforward_s050.toml"
+    spec_text = (CALIB.read_text().split("[[param]]")[0]
+                 .replace('base_config = "substitute_gains.toml"', f'base_config = "{base_cfg}"')
+                 + '[[param]]\nkeys = ["feedforward.SO", "feedforward.GC"]\nkind = "scale"\nlo = 0.5\nhi = 2.0\n')
+    p = tmp_path / "c.toml"
+    p.write_text(spec_text)
+    spec = calibrate.load_spec(p)
+    base = config.load_dict(spec.base_config)
+    for u in (0.0, 1.0, 0.3):
+        d = calibrate.candidate_dict(spec, base, np.asarray([u]))
+        f = spec.params[0].value(u)
+        for m in ("SO", "GC"):
+            np.testing.assert_allclose(d["feedforward"][m], np.asarray(base["feedforward"][m]) * f, rtol=1e-15)
+        assert d["feedforward"]["TA"] == base["feedforward"]["TA"]
+        config.config_from_dict(d)  # still a valid walker config
+    x0 = calibrate.x0_of(spec, base)
+    assert spec.params[0].value(x0[0]) == pytest.approx(1.0, rel=1e-12)
+    p.write_text(spec_text.replace('kind = "scale"', 'kind = "set"'))
+    with pytest.raises(ConfigError, match="with a scale kind only"):
+        calibrate.load_spec(p)

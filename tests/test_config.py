@@ -50,7 +50,7 @@ def _assert_keeps_papers_rhythm_ground_and_joints(cfg):
         1.09, 3.17, 0.943)
 
 
-HUMAN = ["human.toml"] + [f"human_ensemble/{p.name}" for p in
+HUMAN = ["human_nodelay.toml"] + [f"human_ensemble/{p.name}" for p in
                           sorted((Path(__file__).resolve().parents[1] / "configs" / "human_ensemble").glob("*.toml"))]
 
 
@@ -67,13 +67,28 @@ def test_human_walkers_have_the_human_settings_and_keep_the_rest_of_the_paper(de
     _assert_keeps_papers_rhythm_ground_and_joints(cfg)
     assert 60.0 <= cfg.controller.kappa < 190.0
     g = muscles.ankle_gains(cfg)
-    # kappa is searched, so the gains scale with it (kappa 83 in human.toml: x0.88; the ensemble's
+    # kappa is searched, so the gains scale with it (kappa 83 in human_nodelay.toml: x0.88; the ensemble's
     # kappa 67-120: x0.7-1.3; both listed deviations); F-bar and L-bar moved together keep their ratio
-    tol = 0.15 if name == "human.toml" else 0.40
+    tol = 0.15 if name == "human_nodelay.toml" else 0.40
     for key, paper in (("flexion_double", 1.9), ("extension_double", 7.4), ("flexion_single", 0.95),
                        ("extension_single", 3.7)):
         assert abs(g[key] / paper - 1) < tol, (name, key, g[key])
     assert g["extension_double"] / g["flexion_double"] == pytest.approx(7.4 / 1.9, rel=0.03)
+
+
+def test_the_human_walker_carries_every_human_ingredient_and_keeps_the_papers_rhythm(default_config_path):
+    """configs/human.toml (docs/deviations.md): stick/slip 0.9 / 0.8, activation dynamics 10 / 40 ms, Geyer &
+    Herr's per-loop delays 5 / 10 / 20 ms (hip / knee / ankle, the whole loop: no separate proprioceptive or motor
+    delay) and a 20 ms contact delay, with the feedforward pattern and the trunk-pitch term that carry them; the
+    paper's omega, K_Delta, K_hat, ground coefficients and joint viscosities."""
+    cfg = config.load_config(default_config_path.parent / "human.toml")
+    assert cfg.ground.friction == (0.9, 0.8) and cfg.ground.mu == 0.0
+    assert (cfg.activation.dynamics, cfg.activation.tau_rise_ms, cfg.activation.tau_fall_ms) == (True, 10.0, 40.0)
+    d = cfg.delays
+    assert (d.hip_loop_ms, d.knee_loop_ms, d.ankle_loop_ms, d.contact_ms) == (5.0, 10.0, 20.0, 20.0)
+    assert (d.proprioceptive_ms, d.motor_ms) == (0.0, 0.0)
+    assert cfg.trunk.feedback and cfg.trunk.kp > 0 and cfg.feedforward.harmonics > 0 and 0 < cfg.feedforward.share < 1
+    _assert_keeps_papers_rhythm_ground_and_joints(cfg)
 
 
 @pytest.mark.parametrize("name", CALIBRATED + ["substitute_gains.toml", "substitute.toml"])

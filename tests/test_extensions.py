@@ -62,11 +62,17 @@ def delay_runs():
     n = lambda ms: np.int32(round(ms / 1000 / cfg.sim.dt_s))
     both = walker.with_reset(base, "both", 0)
     both = both.replace(reset_mode=np.asarray(both.reset_mode), reset_start=np.asarray(both.reset_start))
+    per_muscle = lambda ms: np.full(9, n(ms), np.int32)
+    loops = walker.params_from_config(config.load_config(DEFAULT, {"delays.buffer_ms": 20.0, "delays.hip_loop_ms": 5.0,
+                                                                   "delays.knee_loop_ms": 10.0,
+                                                                   "delays.ankle_loop_ms": 20.0}), xp=np)
     cases = [base,
-             base.replace(delay_prop=n(10)), base.replace(delay_prop=n(20)),
+             base.replace(delay_prop=per_muscle(10)), base.replace(delay_prop=per_muscle(20)),
              both.replace(delay_contact=n(20)), base.replace(delay_motor=n(10)),
              base.replace(act_dynamics=np.asarray(1.0, base.act_dynamics.dtype)),
-             both, base.replace(delay_contact=n(20))]
+             both, base.replace(delay_contact=n(20)),
+             loops,  # 8: the hip / knee / ankle loops at 5 / 10 / 20 ms
+             base.replace(delay_prop=np.where(np.arange(9) == 4, n(20), 0).astype(np.int32))]  # 9: TA's alone
     return _run(cfg0, [base0]), _run(cfg, cases)
 
 
@@ -90,6 +96,40 @@ def test_per_case_delays_change_behaviour_inside_one_batch(delay_runs):
     assert np.abs(q[3] - q[6]).max() > 1e-6  # a late contact signal changes the resets
     # The contact delay only acts through the resets: without reset the walk is unchanged by it.
     np.testing.assert_array_equal(q[7], q[0])
+    # per-loop delays act, and differ from a uniform 10 or 20 ms; one muscle's delay alone acts too
+    for i in (8, 9):
+        assert np.abs(q[i] - q[0]).max() > 1e-6, f"case {i} behaves as the undelayed case"
+    assert min(np.abs(q[8] - q[1]).max(), np.abs(q[8] - q[2]).max()) > 1e-6
+
+
+def test_a_delay_per_column_reads_each_column_at_its_own_slot():
+    """``delays.read`` with a vector: column j is the value of step n - delay[j]; equal delays give
+    exactly the one-slot read (a uniform delay through the per-muscle path is the same signal)."""
+    hist = 6
+    buf = jnp.zeros((hist + 1, 2, 3))
+    for n in range(10):
+        buf = delays.write(buf, jnp.asarray(n), jnp.broadcast_to(jnp.asarray([100.0, 200.0, 300.0]) + n, (2, 3)))
+    step = jnp.asarray(9)
+    got = np.asarray(delays.read(buf, step, jnp.asarray([0, 2, 5])))
+    np.testing.assert_array_equal(got, np.broadcast_to([109.0, 207.0, 304.0], (2, 3)))
+    for d in (0, 3, 6):
+        np.testing.assert_array_equal(np.asarray(delays.read(buf, step, jnp.full(3, d))),
+                                      np.asarray(delays.read(buf, step, jnp.asarray(d))))
+
+
+def test_loop_delays_map_to_the_muscles_of_each_loop():
+    cfg = config.load_config(DEFAULT, {"delays.buffer_ms": 30.0, "delays.proprioceptive_ms": 3.0,
+                                       "delays.hip_loop_ms": 5.0, "delays.knee_loop_ms": 10.0,
+                                       "delays.ankle_loop_ms": 20.0})
+    steps = walker.params_from_config(cfg, xp=np).delay_prop * cfg.sim.dt_s * 1000.0  # in ms
+    got = dict(zip(config.MUSCLES, np.round(steps, 9).tolist()))
+    assert got == {"IL": 8, "GM": 8, "RF": 8, "BFL": 8, "VA": 13, "BFS": 13, "TA": 23, "SO": 23, "GC": 23}
+    # the sum of the common and the loop delay must fit the history, and the error names the loop's key
+    with pytest.raises(config.ConfigError, match=r"delays.ankle_loop_ms = 20.0 ms: with delays.proprioceptive_ms = 15.0"):
+        config.load_config(DEFAULT, {"delays.buffer_ms": 30.0, "delays.proprioceptive_ms": 15.0,
+                                     "delays.ankle_loop_ms": 20.0})
+    with pytest.raises(config.ConfigError, match="delays.knee_loop_ms"):
+        config.load_config(DEFAULT, {"delays.buffer_ms": 30.0, "delays.knee_loop_ms": 0.7})
 
 
 def test_delays_must_fit_the_compiled_history():

@@ -123,16 +123,22 @@ def test_feedforward_command_fits_a_walk_and_refuses_a_delayed_one(tmp_path):
                                                     jnp.asarray(phi))), 0, 1)
     assert np.sqrt(((fit - u) ** 2).mean()) < 0.1
     assert u.std() > 0.01  # a pattern that varies, not a constant
-    # a run with a proprioceptive delay, or with a feedforward of its own, is refused before anything is fitted
+    # a run with a proprioceptive or loop delay, the trunk term, or a feedforward of its own: refused before any fit
     import shutil
 
-    for key, value in (("delays.proprioceptive_ms", 1.0), ("feedforward", None)):
+    for key, value in (("delays.proprioceptive_ms", 1.0), ("delays.ankle_loop_ms", 1.0), ("trunk", 1.0),
+                       ("feedforward", None)):
         other = tmp_path / f"other-{key}"
         shutil.copytree(run, other)
         raw = config.load_dict(run / "config.toml") if value is not None else config.load_dict(out)
-        if value is not None:
-            raw["delays"] = dict(raw.get("delays", {}), buffer_ms=2.0, proprioceptive_ms=value)
+        if key == "trunk":  # a run with the trunk-pitch term: its excitation is not eq. (5)'s
+            raw["trunk"] = {"feedback": True, "kp": value}
+        elif value is not None:
+            raw["delays"] = dict(raw.get("delays", {}), buffer_ms=2.0, **{key.split(".")[1]: value})
         (other / "config.toml").write_text(config.dumps_toml(raw))
+        what = "already had a feedforward" if key == "feedforward" else key.split(".")[-1]
+        with pytest.raises(ConfigError, match=what):  # the refusal names what it refused
+            ff.fit(other, 6, 0.5, 0.2)
         assert main(["feedforward", str(other), "--window", "0.2", "--out", str(tmp_path / "x.toml")]) == 2
         assert not (tmp_path / "x.toml").exists()
     assert main(["feedforward", str(run), "--window", "99", "--out", str(tmp_path / "y.toml")]) == 2
@@ -155,4 +161,4 @@ def test_the_mujoco_c_baselines_refuse_a_feedforward(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert main(["bench", "--batches", "1", "--seconds", "0.01", "--mujoco-c", "1", "--out", str(out),
                  "--set", "feedforward.harmonics=1", *[f"--set=feedforward.{m}=[0.1, 0.0, 0.0]" for m in MUSCLES]]) == 2
-    assert "feedforward pattern, delays or activation dynamics" in capsys.readouterr().err and not out.exists()
+    assert "feedforward pattern, delays, activation dynamics or the trunk term" in capsys.readouterr().err and not out.exists()

@@ -152,8 +152,13 @@ def test_fused_kernel_equals_the_xla_chunk_over_one_second():
 def test_fused_kernel_records_and_stops_blocks_whose_cases_ended():
     """With a recorder (in-kernel samples) and cases that end early (stop steps inside the chunk; the
     first block ends entirely): the same records and states as the XLA chunk."""
-    cfg = config.load_config(None, dict(FAST, **{"delays.buffer_ms": 4, "delays.proprioceptive_ms": 4,
+    # per-loop proprioceptive delays (hip 4, knee 3, ankle 2 steps): each muscle's column read at its own slot;
+    # the trunk-pitch term rides the hip loop's delay
+    cfg = config.load_config(None, dict(FAST, **{"delays.buffer_ms": 4, "delays.proprioceptive_ms": 2,
+                                                 "delays.hip_loop_ms": 2, "delays.knee_loop_ms": 1,
+                                                 "trunk.feedback": True, "trunk.kp": 2.0, "trunk.kd": 0.2,
                                                  "ground.mu_static": 0.9, "ground.mu_sliding": 0.8}))
+    assert len(set(walker.params_from_config(cfg, xp=np).delay_prop.tolist())) == 3
     w = walker.make_walker(cfg)
     p, s = _cases(cfg, w, 40, push_s=0.05)
     p = p.replace(stop_step=np.where(np.arange(40) < 32, 30 + np.arange(40), 10 ** 6).astype(np.int32))

@@ -57,8 +57,8 @@ def test_fig5_sweep_is_the_papers_experiment():
 
 
 def test_human_delays_sweep_scales_the_human_walkers_own_sigma():
-    """sweeps/human_delays.toml writes sigma as numbers: they must stay 1, 2 and 4 times configs/human.toml's."""
-    sigma = config.load_config(ROOT / "configs" / "human.toml").controller.sigma
+    """sweeps/human_delays.toml writes sigma as numbers: they must stay 1, 2 and 4 times configs/human_nodelay.toml's."""
+    sigma = config.load_config(ROOT / "configs" / "human_nodelay.toml").controller.sigma
     spec = sweep.load("human_delays").spec
     factors = sorted({round(v.overrides["controller.sigma"] / sigma, 9) for v in spec.variant})
     assert factors == [1.0, 2.0, 4.0]

@@ -382,7 +382,9 @@ def _valid_calibration(calib: calibrate.Calibration) -> None:
         assert prm.lo < prm.hi and (prm.kind == "set" or prm.lo > 0)
         assert bool(prm.key) != bool(prm.keys)
         for k in prm.all_keys:
-            assert config.field_spec(k)["kind"] == "number"
+            # a number, or a list of numbers (a feedforward pattern) that only a scale may move
+            assert config.field_spec(k)["kind"] == "number" or (config.field_spec(k)["kind"] == "numbers"
+                                                                 and prm.kind != "set")
     ob = spec.objective
     assert set(ob.targets) == set(ob.tolerances) <= set(calibrate.OBJECTIVE_TERMS)
     assert all(math.isfinite(v) for v in ob.targets.values()) and all(v > 0 for v in ob.tolerances.values())

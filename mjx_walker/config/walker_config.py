@@ -21,11 +21,16 @@ from typing import Any, Mapping
 from mjx_walker.config import schema
 from mjx_walker.config.schema import ConfigError, choice, flag, integer, number, numbers, table
 
-__all__ = ["ConfigError", "WalkerConfig", "MUSCLES", "JOINTS", "RESET_MODES", "load_config", "load_dict",
+__all__ = ["ConfigError", "WalkerConfig", "MUSCLES", "LOOP_OF", "JOINTS", "RESET_MODES", "load_config", "load_dict",
            "config_from_dict", "resolve_config", "steps_of"]
 
 MUSCLES = ("IL", "GM", "VA", "BFS", "TA", "SO", "RF", "BFL", "GC")
 """Muscle order used by every array of shape (9,) (paper Sec. 2.2)."""
+LOOP_OF = {"IL": "hip", "GM": "hip", "RF": "hip", "BFL": "hip", "VA": "knee", "BFS": "knee",
+           "TA": "ankle", "SO": "ankle", "GC": "ankle"}
+"""The reflex loop whose delay a muscle's feedback carries (``delays.hip_loop_ms`` etc.): a one-joint muscle
+its joint's; the biarticular hamstring (BFL) and rectus femoris (RF) the hip's, the gastrocnemius (GC) the
+ankle's, as Geyer & Herr (2010) give their HAM 5 ms (hip) and GAS 20 ms (ankle)."""
 JOINTS = ("hip", "knee", "ankle")
 RESET_MODES = ("none", "contact", "off", "both")
 """Reset mode names; the integer code is the index (bit 0: contact, bit 1: foot-off)."""
@@ -268,6 +273,12 @@ class DelaysConfig:
     contact_ms: float = number(0, 1000, "ms", "delay of the foot-contact/foot-off events driving eqs. (6)-(7)",
                                default=0.0)
     motor_ms: float = number(0, 1000, "ms", "delay from eq. (5)'s output to the muscle", default=0.0)
+    hip_loop_ms: float = number(0, 1000, "ms", "proprioceptive delay added for the hip loop's muscles (IL, GM, RF, "
+                                "BFL; LOOP_OF)", default=0.0)
+    knee_loop_ms: float = number(0, 1000, "ms", "proprioceptive delay added for the knee loop's muscles (VA, BFS)",
+                                 default=0.0)
+    ankle_loop_ms: float = number(0, 1000, "ms", "proprioceptive delay added for the ankle loop's muscles (TA, SO, GC)",
+                                  default=0.0)
     buffer_ms: float = number(0, 1000, "ms", "history kept for the delays (compiled size; each delay <= this)",
                               default=0.0)
 
@@ -284,6 +295,25 @@ class ActivationConfig:
 def _pattern(muscle: str) -> Any:
     return numbers(-100, 100, "", f"{muscle}'s feedforward excitation: Fourier coefficients a0, a1..aH (cos), "
                    "b1..bH (sin) of the leg's phase, 2 harmonics + 1 of them", min_len=0, max_len=61, default=())
+
+
+@dataclasses.dataclass(frozen=True)
+class TrunkConfig:
+    """Trunk-pitch feedback on the stance leg's hip muscles (beyond the paper, off by default).
+
+    e = kp (pitch_ref - pitch) - kd d(pitch)/dt, pitch the HAT's (rad, + backward); a leg in foot contact
+    adds +e to its hip extensors' (GM, BFL) command and -e to its hip flexors' (IL, RF), before eq. (5)'s
+    clip, through the hip loop's proprioceptive delay (Geyer & Herr 2010's stance hip: the posture term
+    that does not need a stiff length servo). ``feedback`` is a compiled switch; the gains are per-case data.
+    The stance gate is the foot-contact state the step starts from; the term, gate included, reaches the
+    muscles through the hip loop's delay (``delays.proprioceptive_ms`` + ``hip_loop_ms``), not through
+    ``delays.contact_ms`` (the delay of the events that drive the oscillators' resets)."""
+
+    feedback: bool = flag("on: the trunk-pitch term is compiled in (a compiled size, like feedforward.harmonics)",
+                          default=False)
+    kp: float = number(0, 100, "1/rad", "excitation per rad of HAT pitch error", default=0.0)
+    kd: float = number(0, 10, "s/rad", "excitation per rad/s of HAT pitch rate", default=0.0)
+    pitch_ref_rad: float = number(-0.5, 0.5, "rad", "HAT pitch the term holds (+ backward)", default=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -325,6 +355,7 @@ class WalkerConfig:
     delays: DelaysConfig = table(default=DelaysConfig())
     activation: ActivationConfig = table(default=ActivationConfig())
     feedforward: FeedforwardConfig = table(default=FeedforwardConfig())
+    trunk: TrunkConfig = table(default=TrunkConfig())
 
     def muscle(self, name: str) -> MuscleConfig:
         return getattr(self.muscles, name)
@@ -364,11 +395,23 @@ class WalkerConfig:
         steps_of("push.onset_s", self.push.onset_s, dt)
         steps_of("push.duration_s", self.push.duration_s, dt)
         d = self.delays
-        for k in ("proprioceptive_ms", "contact_ms", "motor_ms", "buffer_ms"):
+        for k in ("proprioceptive_ms", "contact_ms", "motor_ms", "hip_loop_ms", "knee_loop_ms", "ankle_loop_ms",
+                  "buffer_ms"):
             steps_of(f"delays.{k}", getattr(d, k) / 1000.0, dt)
             if getattr(d, k) > d.buffer_ms:
                 raise ConfigError(f"delays.{k} = {getattr(d, k)} ms: must be <= delays.buffer_ms = {d.buffer_ms} ms "
                                   "(the history the compiled model keeps)")
+        for loop in ("hip", "knee", "ankle"):
+            total = d.proprioceptive_ms + getattr(d, f"{loop}_loop_ms")
+            if total > d.buffer_ms:
+                raise ConfigError(f"delays.{loop}_loop_ms = {getattr(d, f'{loop}_loop_ms')} ms: with delays.proprioceptive_ms "
+                                  f"= {d.proprioceptive_ms} ms the {loop} loop's delay is {total} ms, which must be <= "
+                                  f"delays.buffer_ms = {d.buffer_ms} ms (the history the compiled model keeps)")
+        tr = self.trunk
+        if not tr.feedback and (tr.kp or tr.kd or tr.pitch_ref_rad):
+            raise ConfigError(f"trunk.kp, kd, pitch_ref_rad = {tr.kp}, {tr.kd}, {tr.pitch_ref_rad} with trunk.feedback = "
+                              "false: the term is not compiled in, so the gains would do nothing; set "
+                              "trunk.feedback = true, or the gains to 0 (allowed without it: 0)")
         ff = self.feedforward
         n = 2 * ff.harmonics + 1
         for m in MUSCLES:

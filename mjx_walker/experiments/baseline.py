@@ -55,11 +55,13 @@ class CCase:
 
 def refuse_unsupported(p) -> None:
     """ValueError where a case needs what the MuJoCo C baselines do not model: delays, activation dynamics,
-    a feedforward pattern (``[feedforward]``: they run eq. 5 alone)."""
-    if int(p.delay_prop) or int(p.delay_contact) or int(p.delay_motor) or float(p.act_dynamics):
+    a feedforward pattern (``[feedforward]``: they run eq. 5 alone), the trunk-pitch term (``[trunk]``)."""
+    if np.any(np.asarray(p.delay_prop)) or int(p.delay_contact) or int(p.delay_motor) or float(p.act_dynamics):
         raise ValueError("the MuJoCo C baseline has no delays or activation dynamics")
     if np.shape(p.ff_coef)[-2] > 1:
         raise ValueError("the MuJoCo C baseline has no feedforward pattern (feedforward.harmonics must be 0)")
+    if np.shape(p.trunk)[-1]:
+        raise ValueError("the MuJoCo C baseline has no trunk-pitch feedback (trunk.feedback must be false)")
 
 
 def from_state(cfg: WalkerConfig, p, s) -> CCase:

@@ -243,10 +243,10 @@ def main(args) -> list[dict]:
                 if c is not None:
                     baseline.refuse_unsupported(walker.params_from_config(c, xp=np))
             except ValueError as exc:
-                raise ConfigError(f"--mujoco-c with {what}'s walker: it has a feedforward pattern, delays or activation "
-                                  f"dynamics, which the MuJoCo C baseline does not model ({exc}; allowed: "
-                                  "feedforward.harmonics = 0, delays.* = 0, activation.dynamics = false); pass "
-                                  "--mujoco-c 0") from None
+                raise ConfigError(f"--mujoco-c with {what}'s walker: it has a feedforward pattern, delays, activation "
+                                  f"dynamics or the trunk term, which the MuJoCo C baseline does not model ({exc}; "
+                                  "allowed: feedforward.harmonics = 0, delays.* = 0, activation.dynamics = false, "
+                                  "trunk.feedback = false); pass --mujoco-c 0") from None
     rows: list[dict] = []
     meta = {"mjx_walker_version": __version__, "jax_version": jax.__version__, "host": platform.node(),
             "cpu_count": os.cpu_count(), "date": datetime.datetime.now().isoformat(timespec="seconds")}

@@ -77,6 +77,7 @@ class ParamSpec:
     kind 'set': value = lo + u (hi - lo) written to every key;
     kind 'scale': factor = lo (hi / lo)^u multiplying every key's base value (log scale);
     kind 'scale_pair': as 'scale' (used for F-bar and L-bar together: gain-preserving).
+    A scale may name a list-valued key (a muscle's ``feedforward`` pattern): every element is multiplied.
     """
 
     kind: str = choice(("set", "scale", "scale_pair"))
@@ -102,8 +103,10 @@ class ParamSpec:
                 meta = config_mod.field_spec(k)
             except ConfigError as exc:
                 raise ConfigError(f"{where}: {exc}") from None
-            if meta.get("kind") != "number":
-                raise ConfigError(f"{where} = '{k}': not a real-valued parameter")
+            if meta.get("kind") != "number" and not (meta.get("kind") == "numbers" and self.kind != "set"):
+                raise ConfigError(f"{where} = '{k}': not a real-valued parameter"
+                                  + (" (a list of numbers can be searched with a scale kind only, 'scale' or 'scale_pair')"
+                                     if meta.get("kind") == "numbers" else ""))
             if self.kind == "set":
                 for b, v in (("lo", self.lo), ("hi", self.hi)):
                     schema.check_value(f"{path}.{b} (for {k})", v, meta)
@@ -249,7 +252,9 @@ def load_spec(path: str | Path, base_config: str | Path | None = None) -> Calibr
                     raise ConfigError(f"param[{i}]: '{k}' is not in the base config, so it cannot be scaled")
                 meta = config_mod.field_spec(k)
                 for b, f in (("lo", prm.lo), ("hi", prm.hi)):
-                    schema.check_value(f"param[{i}].{b}: {k} = {v} x {f}", float(v) * f, meta)
+                    scaled = [float(e) * f for e in v] if isinstance(v, (list, tuple)) else float(v) * f
+                    shown = k if isinstance(v, (list, tuple)) else f"{k} = {v}"
+                    schema.check_value(f"param[{i}].{b}: {shown} x {f}", scaled, meta)
     c = Calibration(spec=spec, path=path, base_config=base_path, base=base)
     try:
         x0_of(c, base)  # the base walker must lie inside every bound
@@ -273,7 +278,9 @@ def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
             if prm.kind == "set":
                 config_mod.set_dotted(d, k, v)
             else:
-                config_mod.set_dotted(d, k, float(config_mod.get_dotted(d, k)) * v)
+                cur = config_mod.get_dotted(d, k)
+                config_mod.set_dotted(d, k, [float(c) * v for c in cur] if isinstance(cur, (list, tuple))
+                                      else float(cur) * v)
     return d
 
 

@@ -40,10 +40,14 @@ def _read_run(run: Path, window_s: float):
             raise ConfigError(f"feedforward {run}: no {p.name} there (a `mjx-walker walk --out DIR` run directory)")
     raw = config_mod.load_dict(cfg_path)
     cfg = config_mod.config_from_dict(raw)
-    if cfg.delays.proprioceptive_ms or cfg.delays.motor_ms:
-        raise ConfigError(f"feedforward {run}: the run had delays.proprioceptive_ms = {cfg.delays.proprioceptive_ms}, "
-                          f"motor_ms = {cfg.delays.motor_ms}; the pattern is fitted from a run without them "
-                          "(allowed: 0)")
+    de = cfg.delays
+    for k in ("proprioceptive_ms", "motor_ms", "hip_loop_ms", "knee_loop_ms", "ankle_loop_ms"):
+        if getattr(de, k):
+            raise ConfigError(f"feedforward {run}: the run had delays.{k} = {getattr(de, k)}; the pattern is fitted "
+                              "from a run without proprioceptive or motor delays (allowed: 0)")
+    if cfg.trunk.feedback:
+        raise ConfigError(f"feedforward {run}: the run had trunk.feedback = true; the pattern is fitted from a run of "
+                          "eq. (5) alone (allowed: false)")
     if cfg.feedforward.harmonics:
         raise ConfigError(f"feedforward {run}: the run already had a feedforward (feedforward.harmonics = "
                           f"{cfg.feedforward.harmonics}); fit from a run of eq. (5) alone (allowed: 0)")
@@ -73,6 +77,9 @@ def _covered(phi: np.ndarray, harmonics: int, window_s: float) -> None:
 def excitation_at(cfg, qpos, qvel, phi, share: float | None = None) -> np.ndarray:
     """The command ``walker.excitation`` gives at recorded states (n, nq), (n, nv), phases (n, 2): (n, 2, 9),
     from the undelayed lengths; ``share``: with that feedback share instead of the config's (1: eq. 5)."""
+    if cfg.trunk.feedback:  # the trunk term needs the contact state and the delay history, which a record lacks
+        raise ConfigError("feedforward: the walker has trunk.feedback = true; the command at recorded states is "
+                          "computed for eq. (5) and a pattern only (allowed: false)")
     w = walker.make_walker(cfg)
     p = walker.params_from_config(cfg)
     if share is not None:

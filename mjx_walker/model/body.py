@@ -157,9 +157,9 @@ def index(mj: mujoco.MjModel) -> Index:
 MODEL_SECTIONS = ("body", "joints", "sim")
 """Config sections that define the compiled MuJoCo model's dynamics (the ground values in the MJCF
 only place a visual box). Cases that share these sections share one compiled model."""
-MODEL_KEYS = ("delays.buffer_ms", "feedforward.harmonics")
+MODEL_KEYS = ("delays.buffer_ms", "feedforward.harmonics", "trunk.feedback")
 """Single keys outside those sections that set a compiled size (the delay history length, the
-feedforward patterns' length)."""
+feedforward patterns' length, whether the trunk-pitch term is compiled in)."""
 
 
 def is_model_key(key: str) -> bool:
@@ -169,7 +169,8 @@ def is_model_key(key: str) -> bool:
 
 def model_key(cfg: WalkerConfig) -> tuple:
     """What two configs must share to run on one compiled walker."""
-    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS) + (cfg.delays.buffer_ms, cfg.feedforward.harmonics)
+    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS) + (cfg.delays.buffer_ms, cfg.feedforward.harmonics,
+                                                                 cfg.trunk.feedback)
 
 
 def build(cfg: WalkerConfig, fixed_trunk: bool = False) -> tuple[mujoco.MjModel, Index]:

@@ -35,13 +35,30 @@ def feedforward(coef, phi):
     return coef[..., 0, :] + usum(xp.cos(kp) * a, -2) + usum(xp.sin(kp) * b, -2)
 
 
-def command(fb, ff, share):
-    """The muscle command with a feedforward pattern: clip((1 - share) u_ff + share u_fb, 0, 1).
+def command(fb, ff, share, extra=0.0):
+    """The muscle command with a feedforward pattern: clip((1 - share) u_ff + share u_fb + extra, 0, 1).
 
-    share = 1 is eq. (5); share = 0 the pattern alone. Only the feedback part sees the proprioceptive
-    delay (it is computed from the delayed lengths); both see the motor delay."""
-    u = (1.0 - share) * ff + share * fb
+    share = 1 is eq. (5); share = 0 the pattern alone. The feedback part and ``extra`` (the trunk-pitch
+    term, ``trunk``, not scaled by the share) see the proprioceptive delay (they are computed from the
+    delayed signals), the pattern does not; all see the motor delay."""
+    u = (1.0 - share) * ff + share * fb + extra
     return namespace(u).clip(u, 0.0, 1.0)
+
+
+TRUNK_SIGN = (-1.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0)
+"""The trunk-pitch term's sign per muscle (``MUSCLES`` order): + hip extensors (GM, BFL), - hip flexors
+(IL, RF), 0 the others."""
+
+
+def trunk(pitch, pitch_rate, stance, gains):
+    """The trunk-pitch term (beyond the paper), (2, 9): for a leg in foot contact (``stance``, (2,) bool)
+    e = kp (pitch_ref - pitch) - kd pitch_rate on its hip extensors, -e on its hip flexors (pitch + backward,
+    rad; rate rad/s; ``gains`` = (kp, kd, pitch_ref)). A forward lean (pitch < pitch_ref) excites the
+    stance hip's extensors, which pull the HAT back over the stance leg."""
+    xp = namespace(pitch, gains)
+    e = gains[0] * (gains[2] - pitch) - gains[1] * pitch_rate
+    sign = xp.asarray(TRUNK_SIGN, dtype=gains.dtype)
+    return xp.where(stance[:, None], e * sign, 0.0 * sign)
 
 
 def desired_length(theta_star, l_bar, arms, theta_bar):

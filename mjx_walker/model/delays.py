@@ -2,8 +2,10 @@
 
 A buffer holds the last H + 1 values of a signal (H = ``Walker.history`` steps, a compiled size);
 the value written at step n sits at slot n mod (H + 1). A delay of d <= H steps (per-case data)
-reads the slot of step n - d, so one compiled batch can mix delays. Before a signal has d steps of
-history the buffer holds its initial value (``walker.init_state`` fills it).
+reads the slot of step n - d, so one compiled batch can mix delays. A vector of delays (one per entry
+of the signal's last axis: the proprioceptive delay of each muscle, ``delays.hip_loop_ms`` etc.) reads each
+column at its own slot. Before a signal has d steps of history the buffer holds its initial value
+(``walker.init_state`` fills it).
 """
 
 from __future__ import annotations
@@ -19,8 +21,15 @@ def write(buf, step, x, frozen=False):
 
 
 def read(buf, step, delay):
-    """The value stored for ``step - delay`` (delay in steps, 0 <= delay < buffer length)."""
-    return buf[(step - delay) % buf.shape[0]]
+    """The value stored for ``step - delay`` (delay in steps, 0 <= delay < buffer length). ``delay`` a
+    vector (k,): column j of the signal's last axis (length k) read ``delay[j]`` steps back."""
+    delay = jnp.asarray(delay)
+    n = buf.shape[0]
+    if delay.ndim == 0:
+        return buf[(step - delay) % n]
+    # One dynamic slot per column, each a static column first: the same values as one slot read when
+    # every delay is equal, and in the fused kernel the same number of selects as one slot of the whole signal.
+    return jnp.stack([buf[..., j][(step - delay[j]) % n] for j in range(delay.shape[0])], axis=-1)
 
 
 def delayed(buf, step, x, delay, frozen=False):

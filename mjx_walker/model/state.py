@@ -95,12 +95,16 @@ class WalkerParams(_Replace):
       push_force: () N, horizontal force at the HAT COM (+ forward); push_start, push_steps: () int32.
       push_trigger: () int32; >= 0: the push instead starts ``push_delay`` steps after the first right
         heel contact at or after this step (``push_start`` unused); -1: off.
-      delay_prop, delay_contact, delay_motor: () int32 delays in steps (<= the compiled history);
+      delay_prop: (9,) int32 proprioceptive delay of each muscle's length and rate in steps
+        (``delays.proprioceptive_ms`` plus its loop's, ``LOOP_OF``); delay_contact, delay_motor: () int32
+        delays in steps (every delay <= the compiled history);
       delay_start: () int32 step from which the delays and activation dynamics act (before: none).
       act_dynamics: () 0/1 first-order activation dynamics on; tau_rise, tau_fall: () s.
       ff_coef: (2H+1, 9) Fourier coefficients of the feedforward excitation in the leg's phase (a0, cos,
         sin); H = 0 (``feedforward.harmonics``, a compiled size): (1, 9) zeros, unused, eq. (5) alone.
       ff_share: () feedback's share of the command (``controller.command``).
+      trunk: (3,) kp (1/rad), kd (s/rad), pitch_ref (rad) of the trunk-pitch term (``controller.trunk``);
+        (0,) without it (``trunk.feedback`` off, a compiled size).
       init_phase (rad), init_vx, init_vz (m/s), init_pitch (rad), init_height (m),
       init_jv_scale: () initial state (see ``walker.init_state``).
     """
@@ -162,6 +166,7 @@ class WalkerParams(_Replace):
     tau_fall: Any
     ff_coef: Any
     ff_share: Any
+    trunk: Any
     init_phase: Any
     init_vx: Any
     init_vz: Any
@@ -195,7 +200,8 @@ class History(_Replace):
     """Ring buffers of the delayed signals (length H + 1 = compiled history + 1; H = 0: no delays).
 
     Attributes:
-      prop: (H+1, 2, 2, 9) muscle length (m) and lengthening rate (m/s) of both legs, per step.
+      prop: (H+1, 2, 2, 9) muscle length (m) and lengthening rate (m/s) of both legs, per step; with the
+        trunk-pitch term (H+1, 3, 2, 9), its excitation the third signal (delayed as the lengths are).
       events: (H+1, 2, 2) bool touchdown and lift-off of each foot, per step.
       motor: (H+1, 2, 9) eq. (5) output of both legs, per step.
     """

@@ -9,8 +9,9 @@
    contact with hysteresis, touchdown / lift-off / heel-contact events;
 3. rhythm generator: oscillator phases (eqs. 4, 6, 7; ``oscillators``), the reset mode a per-case
    value, the events possibly delayed (``delays``);
-4. pattern formation and muscles: eq. (5) on (possibly delayed) muscle lengths, optional motor delay
-   and activation dynamics, tensions (eqs. 1-2) and joint torques (eq. 3);
+4. pattern formation and muscles: eq. (5) on (possibly delayed, per reflex loop) muscle lengths, an
+   optional feedforward pattern and trunk-pitch term (``controller``), optional motor delay and
+   activation dynamics, tensions (eqs. 1-2) and joint torques (eq. 3);
 5. the push (``push``): a generalized force J^T F of the horizontal force at the HAT COM;
 6. ``_integrate``: bias and passive forces, then MuJoCo's semi-implicit Euler (joint viscosity implicit;
    with ``sim.contact_damping = "implicit"`` the ground dampers too, ``contact.damping_matrix``);
@@ -74,8 +75,11 @@ def _muscles(w: walker.Walker, p: WalkerParams, s: State, history, frozen):
     theta, theta_dot = walker.leg_angles(w, s.qpos, s.qvel)
     L, L_dot = walker.muscle_state(p, theta, theta_dot)
     on = s.step >= p.delay_start
-    prop, fb = delays.delayed(history.prop, s.step, jnp.stack([L, L_dot]), jnp.where(on, p.delay_prop, 0), frozen)
-    u = walker.excitation(p, fb[0], fb[1], s.phi)
+    # the trunk-pitch term (if compiled in) rides with the lengths, so each muscle gets it through its loop's delay
+    tr = walker.trunk_term(w, p, s.qpos, s.qvel, s.in_contact)
+    sig = jnp.stack([L, L_dot] if tr is None else [L, L_dot, tr])
+    prop, fb = delays.delayed(history.prop, s.step, sig, jnp.where(on, p.delay_prop, 0), frozen)
+    u = walker.excitation(p, fb[0], fb[1], s.phi, None if tr is None else fb[2])
     motor, u = delays.delayed(history.motor, s.step, u, jnp.where(on, p.delay_motor, 0), frozen)
     # First-order activation dynamics (exact exponential step), separate rise and fall constants.
     tau = jnp.where(u > s.act, p.tau_rise, p.tau_fall)

@@ -28,7 +28,7 @@ from mjx_walker.model import planar
 from mjx_walker.model import reference
 from mjx_walker.model._mjx import mjx
 from mjx_walker.model._xp import namespace, usum
-from mjx_walker.config.walker_config import MUSCLES, ConfigError, WalkerConfig, steps_of
+from mjx_walker.config.walker_config import LOOP_OF, MUSCLES, ConfigError, WalkerConfig, steps_of
 from mjx_walker.model.state import NO_STEP, TALLY_CONTACTS, TALLY_RECENT, History, Outcome, State, Tally, WalkerParams, reset_mode_code
 
 NEVER = 2 ** 31 - 1
@@ -163,12 +163,14 @@ def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: fl
         reset_mode=i(reset_mode_code(reset)), reset_start=i(steps_of("reset start", reset_start_s, dt)),
         push_force=f(pu.force_N), push_start=i(steps_of("push.onset_s", pu.onset_s, dt)),
         push_steps=i(steps_of("push.duration_s", pu.duration_s, dt)), push_trigger=i(-1), push_delay=i(0),
-        delay_prop=i(ms("delays.proprioceptive_ms", de.proprioceptive_ms)),
+        delay_prop=i([ms(f"delays.{LOOP_OF[m]}_loop_ms", de.proprioceptive_ms + getattr(de, f"{LOOP_OF[m]}_loop_ms"))
+                      for m in MUSCLES]),
         delay_contact=i(ms("delays.contact_ms", de.contact_ms)), delay_motor=i(ms("delays.motor_ms", de.motor_ms)),
         delay_start=i(0),
         act_dynamics=f(1.0 if ac.dynamics else 0.0), tau_rise=f(ac.tau_rise_ms / 1000.0),
         tau_fall=f(ac.tau_fall_ms / 1000.0),
         ff_coef=f(feedforward_coef(cfg.feedforward)), ff_share=f(cfg.feedforward.share),
+        trunk=f([cfg.trunk.kp, cfg.trunk.kd, cfg.trunk.pitch_ref_rad] if cfg.trunk.feedback else np.zeros(0)),
         init_phase=f(2 * math.pi * ini.phase_cycle), init_vx=f(ini.root_vx_m_s), init_vz=f(ini.root_vz_m_s),
         init_pitch=f(ini.hat_pitch_rad), init_height=f(ini.height_offset_m),
         init_jv_scale=f(ini.joint_velocity_scale),
@@ -301,16 +303,28 @@ def muscle_state(p: WalkerParams, theta, theta_dot):
     return muscles.length(theta, p.l_bar, p.arms, p.theta_bar), muscles.velocity(theta_dot, p.arms)
 
 
-def excitation(p: WalkerParams, L, L_dot, phi):
+def excitation(p: WalkerParams, L, L_dot, phi, trunk=None):
     """Eq. (5) for both legs from (possibly delayed) muscle lengths and rates, (2, 9) in [0, 1]; with a
     feedforward pattern (``p.ff_coef`` longer than one row, a static shape) blended with it
-    (``controller.command``)."""
+    (``controller.command``); ``trunk`` (2, 9): the (delayed) trunk-pitch term added before the clip."""
     th_star, _ = reference_angles(p, phi)
     L_star = controller.desired_length(th_star, p.l_bar, p.arms, p.theta_bar)
-    if p.ff_coef.shape[-2] == 1:  # no feedforward: the paper's eq. (5), the same operations as always
+    if p.ff_coef.shape[-2] == 1 and trunk is None:  # the paper's eq. (5), the same operations as always
         return controller.activation(L, L_dot, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
     fb = controller.feedback(L, L_dot, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
-    return controller.command(fb, controller.feedforward(p.ff_coef, phi), p.ff_share)
+    extra = 0.0 if trunk is None else trunk
+    if p.ff_coef.shape[-2] == 1:
+        return controller.command(fb, 0.0, 1.0, extra)
+    return controller.command(fb, controller.feedforward(p.ff_coef, phi), p.ff_share, extra)
+
+
+def trunk_term(w: Walker, p: WalkerParams, qpos, qvel, in_contact):
+    """The trunk-pitch term (2, 9) now (``controller.trunk``), or None where it is not compiled in
+    (``trunk.feedback`` off, or a walker without a free HAT)."""
+    if p.trunk.shape[-1] == 0 or not w.index.has_root:
+        return None
+    r = w.index.root_qpos[2], w.index.root_dof[2]
+    return controller.trunk(qpos[r[0]], qvel[r[1]], in_contact, p.trunk)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -342,10 +356,12 @@ def init_state(w: Walker, p: WalkerParams) -> State:
     pts = sole_points_world(w, p, d)
     theta, theta_dot = leg_angles(w, qpos, qvel)
     L, L_dot = muscle_state(p, theta, theta_dot)
-    u = excitation(p, L, L_dot, phi)
+    tr = trunk_term(w, p, qpos, qvel, jnp.zeros(2, bool))  # no foot in contact yet: zeros
+    u = excitation(p, L, L_dot, phi, tr)
     i32 = lambda v: jnp.asarray(v, jnp.int32)
     H = w.history + 1 if w.history else 0
-    history = History(prop=jnp.broadcast_to(jnp.stack([L, L_dot]), (H, 2, 2, 9)).astype(dt),
+    sig = jnp.stack([L, L_dot] if tr is None else [L, L_dot, tr])
+    history = History(prop=jnp.broadcast_to(sig, (H,) + sig.shape).astype(dt),
                       events=jnp.zeros((H, 2, 2), bool), motor=jnp.broadcast_to(u, (H, 2, 9)).astype(dt))
     tally = Tally(min_hat_z=jnp.asarray(jnp.inf, dt), hc_after=jnp.full(TALLY_CONTACTS, -1, jnp.int32),
                   n_hc_after=i32(0), hc_recent=jnp.full(TALLY_RECENT, NO_STEP, jnp.int32))
