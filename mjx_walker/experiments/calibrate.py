@@ -252,9 +252,8 @@ def load_spec(path: str | Path, base_config: str | Path | None = None) -> Calibr
                     raise ConfigError(f"param[{i}]: '{k}' is not in the base config, so it cannot be scaled")
                 meta = config_mod.field_spec(k)
                 for b, f in (("lo", prm.lo), ("hi", prm.hi)):
-                    scaled = [float(e) * f for e in v] if isinstance(v, (list, tuple)) else float(v) * f
                     shown = k if isinstance(v, (list, tuple)) else f"{k} = {v}"
-                    schema.check_value(f"param[{i}].{b}: {shown} x {f}", scaled, meta)
+                    schema.check_value(f"param[{i}].{b}: {shown} x {f}", _scaled(v, f), meta)
     c = Calibration(spec=spec, path=path, base_config=base_path, base=base)
     try:
         x0_of(c, base)  # the base walker must lie inside every bound
@@ -278,10 +277,13 @@ def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
             if prm.kind == "set":
                 config_mod.set_dotted(d, k, v)
             else:
-                cur = config_mod.get_dotted(d, k)
-                config_mod.set_dotted(d, k, [float(c) * v for c in cur] if isinstance(cur, (list, tuple))
-                                      else float(cur) * v)
+                config_mod.set_dotted(d, k, _scaled(config_mod.get_dotted(d, k), v))
     return d
+
+
+def _scaled(value, factor: float):
+    """A config value times a scale factor: a number, or every element of a list (a feedforward pattern)."""
+    return [float(e) * factor for e in value] if isinstance(value, (list, tuple)) else float(value) * factor
 
 
 def x0_of(calib: Calibration, base: dict) -> np.ndarray:

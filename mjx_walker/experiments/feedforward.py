@@ -45,9 +45,7 @@ def _read_run(run: Path, window_s: float):
         if getattr(de, k):
             raise ConfigError(f"feedforward {run}: the run had delays.{k} = {getattr(de, k)}; the pattern is fitted "
                               "from a run without proprioceptive or motor delays (allowed: 0)")
-    if cfg.trunk.feedback:
-        raise ConfigError(f"feedforward {run}: the run had trunk.feedback = true; the pattern is fitted from a run of "
-                          "eq. (5) alone (allowed: false)")
+    _refuse_trunk(cfg, f"feedforward {run}")
     if cfg.feedforward.harmonics:
         raise ConfigError(f"feedforward {run}: the run already had a feedforward (feedforward.harmonics = "
                           f"{cfg.feedforward.harmonics}); fit from a run of eq. (5) alone (allowed: 0)")
@@ -74,12 +72,18 @@ def _covered(phi: np.ndarray, harmonics: int, window_s: float) -> None:
                           "lower --harmonics")
 
 
+def _refuse_trunk(cfg, where: str) -> None:
+    """The command at recorded states is eq. (5)'s (and a pattern's) only: the trunk-pitch term needs the
+    contact state and the delay history, which a record lacks. A run (or walker) with it is refused."""
+    if cfg.trunk.feedback:
+        raise ConfigError(f"{where}: the walker has trunk.feedback = true; the command at recorded states is "
+                          "computed for eq. (5) and a pattern only (allowed: false)")
+
+
 def excitation_at(cfg, qpos, qvel, phi, share: float | None = None) -> np.ndarray:
     """The command ``walker.excitation`` gives at recorded states (n, nq), (n, nv), phases (n, 2): (n, 2, 9),
     from the undelayed lengths; ``share``: with that feedback share instead of the config's (1: eq. 5)."""
-    if cfg.trunk.feedback:  # the trunk term needs the contact state and the delay history, which a record lacks
-        raise ConfigError("feedforward: the walker has trunk.feedback = true; the command at recorded states is "
-                          "computed for eq. (5) and a pattern only (allowed: false)")
+    _refuse_trunk(cfg, "feedforward")
     w = walker.make_walker(cfg)
     p = walker.params_from_config(cfg)
     if share is not None:
