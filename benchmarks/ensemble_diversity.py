@@ -3,8 +3,11 @@
 For the parameters of a calibration spec (``--spec``): a ``set`` parameter's difference over its bound's
 width (hi - lo); a ``scale`` parameter's log ratio of the two walkers' values (of its first key) over
 log(hi / lo). A walker pair's distance is the RMS of these over all parameters (0: the same walker; 0.04 is
-one sigma0 step of the shipped searches), its largest single difference beside it. Prints the distance of
-each walker from each ``--ref`` and the pairwise matrix; ``--out`` writes them as JSON.
+one sigma0 step of the shipped searches), its largest single difference beside it. A ``scale`` of a list
+(a muscle's feedforward pattern) is read as the pattern's RMS. A parameter one of the two walkers lacks (a
+walker without a feedforward pattern or a trunk term: the section's defaults, a pattern of zeros) is left out
+of that pair's RMS, and ``n_params`` says how many were compared. Prints the distance of each walker from
+each ``--ref`` and the pairwise matrix; ``--out`` writes them as JSON.
 
     python benchmarks/ensemble_diversity.py --spec configs/calibration/human_stage2_calibrate.toml \\
         --ref configs/default.toml --ref configs/human_nodelay.toml configs/human_nodelay.toml configs/human_ensemble/*.toml --out FILE
@@ -21,10 +24,22 @@ import numpy as np
 
 def coords(spec, d: dict) -> np.ndarray:
     """A walker's searched values in the search's unit coordinates (``ParamSpec.unit`` of the first key's
-    value; for a ``scale`` parameter of the absolute value, whose differences are the log ratios above)."""
+    value; for a ``scale`` parameter of the absolute value, whose differences are the log ratios above; of a
+    list, its RMS). NaN where the walker lacks the key or a scale's value is zero (nothing to scale)."""
     from mjx_walker.config import walker_config as wc
 
-    return np.asarray([prm.unit(float(wc.get_dotted(d, prm.all_keys[0]))) for prm in spec.params])
+    out = []
+    for prm in spec.params:
+        try:
+            v = wc.get_dotted(d, prm.all_keys[0])
+        except wc.ConfigError:
+            out.append(np.nan)
+            continue
+        if isinstance(v, (list, tuple)):
+            v = float(np.sqrt(np.mean(np.square(v)))) if len(v) else 0.0
+        v = float(v)
+        out.append(np.nan if prm.kind != "set" and v <= 0 else prm.unit(abs(v) if prm.kind != "set" else v))
+    return np.asarray(out)
 
 
 def main() -> None:
@@ -44,15 +59,18 @@ def main() -> None:
 
     def dist(p, q):
         d = x[p] - x[q]
-        k = int(np.argmax(np.abs(d)))
-        return {"rms": float(np.sqrt(np.mean(d ** 2))), "max": float(abs(d[k])), "max_param": labels[k]}
+        ok = np.isfinite(d)
+        k = int(np.nanargmax(np.where(ok, np.abs(d), -1.0)))
+        return {"rms": float(np.sqrt(np.mean(d[ok] ** 2))), "max": float(abs(d[k])), "max_param": labels[k],
+                "n_params": int(ok.sum())}
 
     doc = {"spec": a.spec, "params": labels, "from_ref": {}, "pairwise": {}}
     for r in a.ref:
         doc["from_ref"][r] = {n: dist(n, r) for n in a.configs if n != r}
         print(f"from {Path(r).stem}:")
         for n, v in doc["from_ref"][r].items():
-            print(f"  {Path(n).stem:16s} rms {v['rms']:.3f}  max {v['max']:.3f} ({v['max_param']})")
+            print(f"  {Path(n).stem:16s} rms {v['rms']:.3f}  max {v['max']:.3f} ({v['max_param']}; "
+                  f"{v['n_params']} of {len(labels)} parameters)")
     cs = list(dict.fromkeys(a.configs))
     print("pairwise rms:", " ".join(f"{Path(n).stem[:10]:>10s}" for n in cs))
     for p in cs:

@@ -76,12 +76,22 @@ def test_human_walkers_have_the_human_settings_and_keep_the_rest_of_the_paper(de
     assert g["extension_double"] / g["flexion_double"] == pytest.approx(7.4 / 1.9, rel=0.03)
 
 
-def test_the_human_walker_carries_every_human_ingredient_and_keeps_the_papers_rhythm(default_config_path):
-    """configs/human.toml (docs/deviations.md): stick/slip 0.9 / 0.8, activation dynamics 10 / 40 ms, Geyer &
-    Herr's per-loop delays 5 / 10 / 20 ms (hip / knee / ankle, the whole loop: no separate proprioceptive or motor
-    delay) and a 20 ms contact delay, with the feedforward pattern and the trunk-pitch term that carry them; the
-    paper's omega, K_Delta, K_hat, ground coefficients and joint viscosities."""
-    cfg = config.load_config(default_config_path.parent / "human.toml")
+DELAY_WALKERS = ["human.toml"] + [f"human_delays/{p.name}" for p in
+                                  sorted((Path(__file__).resolve().parents[1] / "configs" / "human_delays").glob("*.toml"))]
+
+
+def test_the_delay_ensemble_is_shipped():
+    assert len(DELAY_WALKERS) >= 2
+
+
+@pytest.mark.parametrize("name", DELAY_WALKERS)
+def test_the_human_walker_carries_every_human_ingredient_and_keeps_the_papers_rhythm(default_config_path, name):
+    """configs/human.toml and the walkers of configs/human_delays/ (docs/deviations.md): stick/slip 0.9 / 0.8,
+    activation dynamics 10 / 40 ms, Geyer & Herr's per-loop delays 5 / 10 / 20 ms (hip / knee / ankle, the whole
+    loop: no separate proprioceptive or motor delay) and a 20 ms contact delay, with the feedforward pattern and
+    the trunk-pitch term that carry them; the paper's omega, K_Delta, K_hat, ground coefficients and joint
+    viscosities."""
+    cfg = config.load_config(default_config_path.parent / name)
     assert cfg.ground.friction == (0.9, 0.8) and cfg.ground.mu == 0.0
     assert (cfg.activation.dynamics, cfg.activation.tau_rise_ms, cfg.activation.tau_fall_ms) == (True, 10.0, 40.0)
     d = cfg.delays

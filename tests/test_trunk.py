@@ -84,3 +84,15 @@ def test_trunk_feedback_is_a_compiled_switch_and_refused_where_unsupported(tmp_p
     p = walker.params_from_config(config.load_config(DEFAULT, {"trunk.feedback": True, "trunk.kp": 1.0}), xp=np)
     with pytest.raises(ValueError, match="trunk"):
         baseline.refuse_unsupported(p)
+
+
+def test_a_batch_that_mixes_the_switch_is_refused_naming_it():
+    """The compiled-model check names what differs: the trunk switch, not the sections that agree."""
+    from mjx_walker.model import body
+
+    off = config.load_config(DEFAULT)
+    on = config.load_config(DEFAULT, {"trunk.feedback": True})
+    heavy = config.load_config(DEFAULT, {"trunk.feedback": True, "body.mass_kg": 70.0})
+    assert body.model_differences(on, body.model_key(off)) == ["trunk.feedback"]
+    assert body.model_differences(heavy, body.model_key(off)) == ["[body]", "trunk.feedback"]
+    assert body.model_differences(off, body.model_key(off)) == []

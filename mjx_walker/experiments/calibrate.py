@@ -334,9 +334,11 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     """
     dt = w.dt
     for i, j in enumerate(jobs):
-        if body.model_key(j.cfg) != w.key:
-            raise ConfigError(f"job {i}: its config differs from the compiled model in [{'], ['.join(body.MODEL_SECTIONS)}]"
-                              ": cases of one batch must share the body, joints and sim sections")
+        diff = body.model_differences(j.cfg, w.key)
+        if diff:
+            raise ConfigError(f"job {i}: its config differs from the compiled model in {', '.join(diff)}: cases of one "
+                              f"batch must share the sections [{'], ['.join(body.MODEL_SECTIONS)}] and the keys "
+                              f"{', '.join(body.MODEL_KEYS)}")
     every = steps_of("record_interval_s", record_interval_s, dt, allow_zero=False)
     plist, ends = [], []
     for j in jobs:

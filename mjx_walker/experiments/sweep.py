@@ -334,9 +334,10 @@ def _variants(dicts: list[dict], labels: list[str], axes: tuple[AxisSpec, ...]):
             index.append((ci,) + combo)
     key0 = body.model_key(variants[0])
     for cfg, (ci, *_rest) in zip(variants, index):
-        if body.model_key(cfg) != key0:
-            raise ConfigError(f"walker {labels[ci]} differs from {labels[0]} in [{'], ['.join(body.MODEL_SECTIONS)}] or "
-                              "delays.buffer_ms: the configs of one sweep must share one compiled model")
+        diff = body.model_differences(cfg, key0)
+        if diff:
+            raise ConfigError(f"walker {labels[ci]} differs from {labels[0]} in {', '.join(diff)}: the configs of one "
+                              "sweep must share one compiled model")
     return variants, index
 
 

@@ -167,10 +167,24 @@ def is_model_key(key: str) -> bool:
     return key.split(".")[0] in MODEL_SECTIONS or key in MODEL_KEYS
 
 
+def _model_parts(cfg: WalkerConfig) -> dict:
+    """Name -> value of what sets the compiled walker: the sections ``[body]``, ``[joints]``, ``[sim]`` and
+    the single keys of :data:`MODEL_KEYS`."""
+    parts = {f"[{sec}]": getattr(cfg, sec) for sec in MODEL_SECTIONS}
+    for k in MODEL_KEYS:
+        sec, field = k.split(".")
+        parts[k] = getattr(getattr(cfg, sec), field)
+    return parts
+
+
 def model_key(cfg: WalkerConfig) -> tuple:
     """What two configs must share to run on one compiled walker."""
-    return tuple(getattr(cfg, sec) for sec in MODEL_SECTIONS) + (cfg.delays.buffer_ms, cfg.feedforward.harmonics,
-                                                                 cfg.trunk.feedback)
+    return tuple(_model_parts(cfg).values())
+
+
+def model_differences(cfg: WalkerConfig, key: tuple) -> list[str]:
+    """The sections and keys in which ``cfg`` differs from a compiled walker's :func:`model_key` (``[]``: none)."""
+    return [name for (name, v), k in zip(_model_parts(cfg).items(), key) if v != k]
 
 
 def build(cfg: WalkerConfig, fixed_trunk: bool = False) -> tuple[mujoco.MjModel, Index]:
