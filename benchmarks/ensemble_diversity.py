@@ -7,7 +7,8 @@ one sigma0 step of the shipped searches), its largest single difference beside i
 (a muscle's feedforward pattern) is read as the pattern's RMS. A parameter one of the two walkers lacks (a
 walker without a feedforward pattern or a trunk term: the section's defaults, a pattern of zeros) is left out
 of that pair's RMS, and ``n_params`` says how many were compared. Prints the distance of each walker from
-each ``--ref`` and the pairwise matrix; ``--out`` writes them as JSON.
+each ``--ref`` and the pairwise matrix (``pairwise_largest``: each pair's largest single difference); ``--out``
+writes them as JSON.
 
     python benchmarks/ensemble_diversity.py --spec configs/calibration/human_stage2_calibrate.toml \\
         --ref configs/default.toml --ref configs/human_nodelay.toml configs/human_nodelay.toml configs/human_ensemble/*.toml --out FILE
@@ -38,7 +39,10 @@ def coords(spec, d: dict) -> np.ndarray:
         if isinstance(v, (list, tuple)):
             v = float(np.sqrt(np.mean(np.square(v)))) if len(v) else 0.0
         v = float(v)
-        out.append(np.nan if prm.kind != "set" and v <= 0 else prm.unit(abs(v) if prm.kind != "set" else v))
+        if prm.kind == "set":
+            out.append(prm.unit(v))
+        else:  # a scale multiplies the value: its log ratio is that of the magnitudes (a sign never changes)
+            out.append(np.nan if v == 0 else prm.unit(abs(v)))
     return np.asarray(out)
 
 
@@ -60,7 +64,9 @@ def main() -> None:
     def dist(p, q):
         d = x[p] - x[q]
         ok = np.isfinite(d)
-        k = int(np.nanargmax(np.where(ok, np.abs(d), -1.0)))
+        if not ok.any():
+            return {"rms": None, "max": None, "max_param": None, "n_params": 0}
+        k = int(np.argmax(np.where(ok, np.abs(d), -1.0)))
         return {"rms": float(np.sqrt(np.mean(d[ok] ** 2))), "max": float(abs(d[k])), "max_param": labels[k],
                 "n_params": int(ok.sum())}
 
@@ -75,13 +81,14 @@ def main() -> None:
     print("pairwise rms:", " ".join(f"{Path(n).stem[:10]:>10s}" for n in cs))
     for p in cs:
         doc["pairwise"][p] = {q: dist(p, q)["rms"] for q in cs}
+        doc.setdefault("pairwise_largest", {})[p] = {q: {k: dist(p, q)[k] for k in ("max", "max_param")} for q in cs if q != p}
         print(f"{Path(p).stem[:16]:16s}", " ".join(f"{doc['pairwise'][p][q]:10.3f}" for q in cs))
     off = [doc["pairwise"][p][q] for i, p in enumerate(cs) for q in cs[i + 1:]]
     if off:
         doc["pairwise_min"], doc["pairwise_max"] = float(min(off)), float(max(off))
         print(f"pairwise rms: min {min(off):.3f}, max {max(off):.3f}")
     if a.out:
-        Path(a.out).write_text(json.dumps(doc, indent=1))
+        Path(a.out).write_text(json.dumps(doc, indent=1, allow_nan=False))
 
 
 if __name__ == "__main__":

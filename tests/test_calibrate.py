@@ -119,11 +119,15 @@ def test_model_sections_cannot_be_searched(tmp_path):
     p = _write(tmp_path, '\n[[param]]\nkey = "body.thigh_length_m"\nkind = "set"\nlo = 0.3\nhi = 0.4\n')
     with pytest.raises(ConfigError, match="body.thigh_length_m.*compiled model"):
         calibrate.load_spec(p)
+    # a single compiled key outside those sections is named as the key (its section's other keys are searchable)
+    p = _write(tmp_path, '\n[[param]]\nkey = "delays.buffer_ms"\nkind = "set"\nlo = 30.0\nhi = 40.0\n')
+    with pytest.raises(ConfigError, match="'delays.buffer_ms' defines the compiled model"):
+        calibrate.load_spec(p)
     spec = calibrate.load_spec(CALIB)
     a = config.load_config(spec.base_config)
     b = config.load_config(spec.base_config, {"body.thigh_length_m": 0.35})
     from mjx_walker.model import walker
-    with pytest.raises(ConfigError, match="share the body, joints and sim"):
+    with pytest.raises(ConfigError, match=r"differs from the compiled model in \[body\]: cases of one batch must share"):
         calibrate.evaluate_jobs(walker.make_walker(a), [calibrate.Job(a, "none", 0.0, 0.01),
                                                         calibrate.Job(b, "none", 0.0, 0.01)], 1.0, 0.005)
 

@@ -97,8 +97,10 @@ class ParamSpec:
         for i, k in enumerate(self.all_keys):
             where = f"{path}.{'key' if self.key else f'keys[{i}]'}"
             if body.is_model_key(k):
-                raise ConfigError(f"{where} = '{k}': [{k.split('.')[0]}] defines the compiled model and cannot be "
-                                  f"searched (searchable: every section but {', '.join(body.MODEL_SECTIONS)})")
+                what = f"[{k.split('.')[0]}]" if k.split(".")[0] in body.MODEL_SECTIONS else f"'{k}'"
+                raise ConfigError(f"{where} = '{k}': {what} defines the compiled model and cannot be searched "
+                                  f"(searchable: every key but the sections [{'], ['.join(body.MODEL_SECTIONS)}] "
+                                  f"and the keys {', '.join(body.MODEL_KEYS)})")
             try:
                 meta = config_mod.field_spec(k)
             except ConfigError as exc:
