@@ -79,9 +79,11 @@ def main() -> None:
                   f"{v['n_params']} of {len(labels)} parameters)")
     cs = list(dict.fromkeys(a.configs))
     print("pairwise rms:", " ".join(f"{Path(n).stem[:10]:>10s}" for n in cs))
+    doc["pairwise_largest"] = {}
     for p in cs:
-        doc["pairwise"][p] = {q: dist(p, q)["rms"] for q in cs}
-        doc.setdefault("pairwise_largest", {})[p] = {q: {k: dist(p, q)[k] for k in ("max", "max_param")} for q in cs if q != p}
+        dp = {q: dist(p, q) for q in cs}
+        doc["pairwise"][p] = {q: v["rms"] for q, v in dp.items()}
+        doc["pairwise_largest"][p] = {q: {k: v[k] for k in ("max", "max_param")} for q, v in dp.items() if q != p}
         print(f"{Path(p).stem[:16]:16s}", " ".join(f"{doc['pairwise'][p][q]:10.3f}" for q in cs))
     off = [doc["pairwise"][p][q] for i, p in enumerate(cs) for q in cs[i + 1:]]
     if off:

@@ -99,8 +99,7 @@ class ParamSpec:
             if body.is_model_key(k):
                 what = f"[{k.split('.')[0]}]" if k.split(".")[0] in body.MODEL_SECTIONS else f"'{k}'"
                 raise ConfigError(f"{where} = '{k}': {what} defines the compiled model and cannot be searched "
-                                  f"(searchable: every key but the sections [{'], ['.join(body.MODEL_SECTIONS)}] "
-                                  f"and the keys {', '.join(body.MODEL_KEYS)})")
+                                  f"(searchable: every key but {body.MODEL_TEXT})")
             try:
                 meta = config_mod.field_spec(k)
             except ConfigError as exc:
@@ -339,8 +338,7 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
         diff = body.model_differences(j.cfg, w.key)
         if diff:
             raise ConfigError(f"job {i}: its config differs from the compiled model in {', '.join(diff)}: cases of one "
-                              f"batch must share the sections [{'], ['.join(body.MODEL_SECTIONS)}] and the keys "
-                              f"{', '.join(body.MODEL_KEYS)}")
+                              f"batch must share {body.MODEL_TEXT}")
     every = steps_of("record_interval_s", record_interval_s, dt, allow_zero=False)
     plist, ends = [], []
     for j in jobs:

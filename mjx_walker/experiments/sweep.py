@@ -71,9 +71,8 @@ class AxisSpec:
         if self.key in FIXED_BY_SWEEP:
             raise ConfigError(f"{where} = '{self.key}': the sweep sets it per case (use magnitude_N / timing_pct)")
         if body.is_model_key(self.key):
-            raise ConfigError(f"{where} = '{self.key}': it defines the compiled model ([{', '.join(body.MODEL_SECTIONS)}]"
-                              f", {', '.join(body.MODEL_KEYS)}), so it cannot vary inside one batched rollout; "
-                              "run one sweep per value")
+            raise ConfigError(f"{where} = '{self.key}': it defines the compiled model ({body.MODEL_TEXT}), so it "
+                              "cannot vary inside one batched rollout; run one sweep per value")
         meta = config_mod.field_spec(self.key)
         if meta.get("kind") not in ("number", "integer"):
             raise ConfigError(f"{where} = '{self.key}': not a numeric parameter")

@@ -160,6 +160,8 @@ only place a visual box). Cases that share these sections share one compiled mod
 MODEL_KEYS = ("delays.buffer_ms", "feedforward.harmonics", "trunk.feedback")
 """Single keys outside those sections that set a compiled size (the delay history length, the
 feedforward patterns' length, whether the trunk-pitch term is compiled in)."""
+MODEL_TEXT = f"the sections [{'], ['.join(MODEL_SECTIONS)}] and the keys {', '.join(MODEL_KEYS)}"
+"""What defines the compiled model, as the refusals name it."""
 
 
 def is_model_key(key: str) -> bool:

@@ -75,10 +75,9 @@ def _muscles(w: walker.Walker, p: WalkerParams, s: State, history, frozen):
     theta, theta_dot = walker.leg_angles(w, s.qpos, s.qvel)
     L, L_dot = walker.muscle_state(p, theta, theta_dot)
     on = s.step >= p.delay_start
-    # the trunk-pitch term (if compiled in) rides with the lengths, so each muscle gets it through its loop's delay
     tr = walker.trunk_term(w, p, s.qpos, s.qvel, s.in_contact)
-    sig = jnp.stack([L, L_dot] if tr is None else [L, L_dot, tr])
-    prop, fb = delays.delayed(history.prop, s.step, sig, jnp.where(on, p.delay_prop, 0), frozen)
+    prop, fb = delays.delayed(history.prop, s.step, walker.prop_signal(L, L_dot, tr), jnp.where(on, p.delay_prop, 0),
+                              frozen)
     u = walker.excitation(p, fb[0], fb[1], s.phi, None if tr is None else fb[2])
     motor, u = delays.delayed(history.motor, s.step, u, jnp.where(on, p.delay_motor, 0), frozen)
     # First-order activation dynamics (exact exponential step), separate rise and fall constants.

@@ -312,10 +312,15 @@ def excitation(p: WalkerParams, L, L_dot, phi, trunk=None):
     if p.ff_coef.shape[-2] == 1 and trunk is None:  # the paper's eq. (5), the same operations as always
         return controller.activation(L, L_dot, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
     fb = controller.feedback(L, L_dot, L_star, p.l_bar, p.kappa, p.sigma, p.v_max)
-    extra = 0.0 if trunk is None else trunk
-    if p.ff_coef.shape[-2] == 1:
-        return controller.command(fb, 0.0, 1.0, extra)
-    return controller.command(fb, controller.feedforward(p.ff_coef, phi), p.ff_share, extra)
+    ff, share = (0.0, 1.0) if p.ff_coef.shape[-2] == 1 else (controller.feedforward(p.ff_coef, phi), p.ff_share)
+    return controller.command(fb, ff, share, 0.0 if trunk is None else trunk)
+
+
+def prop_signal(L, L_dot, trunk):
+    """The signal the proprioceptive delay buffer holds (``History.prop``): lengths and rates, (2, 2, 9), and
+    with the trunk-pitch term (``trunk`` not None) that term as a third row, (3, 2, 9), so each muscle gets
+    it through its loop's delay."""
+    return jnp.stack([L, L_dot] if trunk is None else [L, L_dot, trunk])
 
 
 def trunk_term(w: Walker, p: WalkerParams, qpos, qvel, in_contact):
@@ -360,7 +365,7 @@ def init_state(w: Walker, p: WalkerParams) -> State:
     u = excitation(p, L, L_dot, phi, tr)
     i32 = lambda v: jnp.asarray(v, jnp.int32)
     H = w.history + 1 if w.history else 0
-    sig = jnp.stack([L, L_dot] if tr is None else [L, L_dot, tr])
+    sig = prop_signal(L, L_dot, tr)
     history = History(prop=jnp.broadcast_to(sig, (H,) + sig.shape).astype(dt),
                       events=jnp.zeros((H, 2, 2), bool), motor=jnp.broadcast_to(u, (H, 2, 9)).astype(dt))
     tally = Tally(min_hat_z=jnp.asarray(jnp.inf, dt), hc_after=jnp.full(TALLY_CONTACTS, -1, jnp.int32),
