@@ -197,6 +197,13 @@ def test_robust_spec_pushes_are_cases_of_the_batch():
     assert j_fell - j_ok == pytest.approx(spec.spec.objective.w_push * 0.8)
 
 
+def test_a_key_searched_by_two_params_is_refused_naming_both(tmp_path):
+    """Two params on one key: the later would overwrite the earlier, a search coordinate that moves nothing."""
+    dup = '[[param]]\nname = "the knee offset again"\nkeys = ["reference.offset_knee_rad"]\nkind = "set"\nlo = -0.15\nhi = 0.15\n'
+    with pytest.raises(ConfigError, match=r"param\[\d+\]: 'reference.offset_knee_rad' is searched by param\[1\] already"):
+        calibrate.load_spec(_write(tmp_path, dup))
+
+
 def test_a_base_walker_outside_a_bound_is_refused_not_moved(tmp_path):
     """The search starts exactly at the base walker: a base value outside its bounds is an error naming
     the parameter and the bounds (it used to be clamped, which started the search from another walker)."""

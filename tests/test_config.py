@@ -81,7 +81,7 @@ DELAY_WALKERS = ["human.toml"] + [f"human_delays/{p.name}" for p in
 
 
 def test_the_delay_ensemble_is_shipped():
-    assert len(DELAY_WALKERS) >= 2
+    assert len(DELAY_WALKERS) >= 4
 
 
 @pytest.mark.parametrize("name", DELAY_WALKERS)

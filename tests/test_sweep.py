@@ -64,6 +64,12 @@ def test_human_delays_sweep_scales_the_human_walkers_own_sigma():
     assert factors == [1.0, 2.0, 4.0]
 
 
+def test_the_delay_ensemble_sweep_maps_every_shipped_delay_walker():
+    """sweeps/fig5_human_delays_ensemble.toml maps configs/human.toml and every walker of configs/human_delays/."""
+    shipped = ["human"] + [f"human_delays/{p.stem}" for p in sorted((ROOT / "configs" / "human_delays").glob("*.toml"))]
+    assert sorted(sweep.load("fig5_human_delays_ensemble").spec.config) == sorted(shipped)
+
+
 def _mutated(tmp_path, edit, name="s.toml"):
     text = SMOKE.read_text()
     text = edit(text)

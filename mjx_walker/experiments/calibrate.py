@@ -242,8 +242,14 @@ def load_spec(path: str | Path, base_config: str | Path | None = None) -> Calibr
     steps_of("record_interval_s", spec.record_interval_s, dt, allow_zero=False)
     for i, h in enumerate(spec.horizons_s):
         steps_of(f"horizons_s[{i}]", h, dt)
+    first_of: dict[str, int] = {}
     for i, prm in enumerate(spec.param):
         for k in prm.all_keys:
+            # a key searched twice: the later coordinate overwrites the earlier, which then moves nothing
+            if k in first_of:
+                raise ConfigError(f"param[{i}]: '{k}' is searched by param[{first_of[k]}] already; each key may be "
+                                  f"searched by one param only")
+            first_of[k] = i
             try:
                 v = config_mod.get_dotted(base, k)
             except ConfigError:
