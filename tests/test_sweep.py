@@ -14,6 +14,8 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mjx_walker.config import walker_config as config
 from mjx_walker import engine
@@ -173,6 +175,27 @@ def test_boundaries_are_the_largest_pushes_survived_contiguously(outcomes, lower
     assert (row["lower_N"], row["upper_N"]) == (lower, upper)
     for k, v in flags.items():
         assert row[k] == v, k
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from([int(W), int(F), int(U), int(S)]), min_size=1, max_size=12))
+def test_a_limit_is_the_last_survival_of_the_walk_out_from_zero(side):
+    """One side's outcomes from the smallest push out: the limit is the push before the first non-walking
+    one (0 if that is the first; the largest if none), the fail the first non-walking one; contiguous if none
+    walks after it; bracketed if one failed and the largest fell or stalled. Both sides, mirror images."""
+    from mjx_walker.analysis import limits
+
+    mags = 5.0 * np.arange(1, len(side) + 1)
+    walked = [o == W for o in side]
+    first = walked.index(False) if False in walked else None
+    want = (float(mags[-1]) if first is None else (float(mags[first - 1]) if first else 0.0),
+            np.nan if first is None else float(mags[first]),
+            first is None or not any(walked[first:]),
+            first is not None and side[-1] in (F, S))
+    for sign in (+1, -1):
+        got = limits._limit(sign * mags[::-1], np.asarray(side[::-1], np.int8), sign)  # any order of the tried
+        assert abs(got["limit"]) == want[0] and got["contiguous"] == want[2] and got["bracketed"] == want[3]
+        assert (np.isnan(got["fail"]) and np.isnan(want[1])) or abs(got["fail"]) == want[1]
 
 
 def test_nothing_survived_on_a_side_is_a_zero_limit():

@@ -57,14 +57,10 @@ def _limit(mags: np.ndarray, outcome: np.ndarray, sign: int) -> dict:
     m, o = mags[side][order], outcome[side][order]
     if m.size == 0:
         return {"limit": np.nan, "fail": np.nan, "contiguous": True, "bracketed": False}
-    limit = 0.0
-    broke = None
-    for i, (mi, oi) in enumerate(zip(m, o)):
-        if oi == Outcome.WALKING:
-            limit = float(mi)
-        else:
-            broke = i
-            break
+    failed = o != Outcome.WALKING
+    broke = int(np.argmax(failed)) if failed.any() else None  # the first push not survived
+    # the last survived before it (0 if even the smallest failed), or the largest tried if none failed
+    limit = float(m[-1]) if broke is None else (float(m[broke - 1]) if broke > 0 else 0.0)
     contiguous = broke is None or not np.any(o[broke:] == Outcome.WALKING)
     bracketed = broke is not None and o[-1] in (Outcome.FELL, Outcome.STALLED)
     return {"limit": limit, "fail": float(m[broke]) if broke is not None else np.nan,
@@ -84,11 +80,11 @@ def boundaries(ds) -> list[dict]:
     tried = Tried.of(ds)
     oc = tried.outcome
     ok = ds["baseline_ok"].transpose(*other, "magnitude_N").values
+    coords = {d: ds[d].values for d in other}  # once: a Dataset lookup per limit cost more than the limit
     rows = []
     for idx in np.ndindex(*oc.shape[:-1]):
         o = oc[idx]
-        row = {d: ds[d].values[i].item() if hasattr(ds[d].values[i], "item") else ds[d].values[i]
-               for d, i in zip(other, idx)}
+        row = {d: coords[d][i].item() if hasattr(coords[d][i], "item") else coords[d][i] for d, i in zip(other, idx)}
         lo, up = _limit(*tried.at(idx, -1), -1), _limit(*tried.at(idx, +1), +1)
         row.update(lower_N=lo["limit"], upper_N=up["limit"], lower_fail_N=lo["fail"], upper_fail_N=up["fail"],
                    lower_contiguous=lo["contiguous"],

@@ -342,6 +342,16 @@ def _label(sel: dict, n_configs: int) -> str:
     return ", ".join(parts)
 
 
+def _fixed_margins(fig, nrow: int) -> None:
+    """Margins in inches for the Fig. 5 grid of panels (shared axes: tick labels on the outer panels only,
+    a two-line title above): what ``tight_layout`` finds for it, without its cost (measuring every tick
+    label's extent took most of the plot's time; ``benchmarks/write_results.py``)."""
+    w, h = fig.get_size_inches()
+    panel_h = (h - 0.55 - 0.75) / nrow
+    fig.subplots_adjust(left=0.75 / w, right=1 - 0.2 / w, bottom=0.55 / h, top=1 - 0.75 / h, wspace=0.1,
+                        hspace=0.32 / panel_h)
+
+
 def fig5(ds, path, rows: list[dict] | None = None) -> None:
     """Paper Fig. 5: per reset mode, the stable region between the backward (lower) and forward (upper)
     limits against push timing. No-reset limits drawn faintly in the other panels; non-contiguous
@@ -405,7 +415,7 @@ def fig5(ds, path, rows: list[dict] | None = None) -> None:
     more = f" (first {len(shown)} of {len(series)} series)" if len(series) > len(shown) else ""
     fig.suptitle(f"{title}{more}\n{ds.attrs.get('dtype', '')}, {ds.attrs.get('device', '')}, horizon "
                  f"{float(ds.attrs.get('horizon_s', np.nan)):g} s after the push", fontsize=9)
-    fig.tight_layout()
+    _fixed_margins(fig, nrow)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
