@@ -178,24 +178,29 @@ def test_boundaries_are_the_largest_pushes_survived_contiguously(outcomes, lower
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.sampled_from([int(W), int(F), int(U), int(S)]), min_size=1, max_size=12))
-def test_a_limit_is_the_last_survival_of_the_walk_out_from_zero(side):
+@given(st.lists(st.sampled_from([int(W), int(F), int(U), int(S)]), min_size=1, max_size=12),
+       st.lists(st.sampled_from([int(W), int(F), int(U), int(S)]), max_size=6), st.randoms(use_true_random=False))
+def test_a_limit_is_the_last_survival_of_the_walk_out_from_zero(side, other, rng):
     """One side's outcomes from the smallest push out: the limit is the push before the first non-walking
     one (0 if that is the first; the largest if none), the fail the first non-walking one; contiguous if none
-    walks after it; bracketed if one failed and the largest fell or stalled. Both sides, mirror images."""
+    walks after it; bracketed if one failed and the largest fell or stalled. Both sides, the pushes tried in
+    any order, with the other side's and an unpushed case beside them (which must not count)."""
     from mjx_walker.analysis import limits
 
     mags = 5.0 * np.arange(1, len(side) + 1)
     walked = [o == W for o in side]
     first = walked.index(False) if False in walked else None
-    want = (float(mags[-1]) if first is None else (float(mags[first - 1]) if first else 0.0),
-            np.nan if first is None else float(mags[first]),
-            first is None or not any(walked[first:]),
-            first is not None and side[-1] in (F, S))
+    limit = float(mags[-1]) if first is None else (float(mags[first - 1]) if first else 0.0)
+    fail = np.nan if first is None else float(mags[first])
+    contiguous, bracketed = first is None or not any(walked[first:]), first is not None and side[-1] in (F, S)
     for sign in (+1, -1):
-        got = limits._limit(sign * mags[::-1], np.asarray(side[::-1], np.int8), sign)  # any order of the tried
-        assert abs(got["limit"]) == want[0] and got["contiguous"] == want[2] and got["bracketed"] == want[3]
-        assert (np.isnan(got["fail"]) and np.isnan(want[1])) or abs(got["fail"]) == want[1]
+        m = np.concatenate([sign * mags, -sign * 7.0 * np.arange(1, len(other) + 1), [0.0]])
+        o = np.asarray(list(side) + list(other) + [int(F)], np.int8)
+        order = list(range(m.size))
+        rng.shuffle(order)
+        got = limits._limit(m[order], o[order], sign)
+        assert got["limit"] == sign * limit and got["contiguous"] == contiguous and got["bracketed"] == bracketed
+        assert (np.isnan(got["fail"]) and np.isnan(fail)) or got["fail"] == sign * fail
 
 
 def test_nothing_survived_on_a_side_is_a_zero_limit():
