@@ -226,6 +226,27 @@ def test_findings_follow_their_definitions():
     assert "walkers where it holds (of 1 judged)" in findings.markdown([row])
 
 
+def test_findings_from_boundaries_csv_equal_those_from_the_results(tmp_path):
+    """A run directory without its results.nc (a large file left where the map ran) gets the same findings
+    from its boundaries.csv, written by the sweep's own writer."""
+    from mjx_walker.io import results
+    ds = _limits_ds({"none": (-40, 50), "contact": (-80, 30), "off": (-50, 70), "both": (-60, 90)})
+    results.write_boundaries(ds, tmp_path / "boundaries.csv")
+    rows = findings.write(tmp_path)
+    assert rows == findings.table(ds)
+    assert rows[0]["config"] == "w" and rows[0]["a"]["mean_N"] == 40.0 and rows[0]["b"]["holds"]
+    assert (tmp_path / "findings.md").read_text().strip() == findings.markdown(findings.table(ds))
+    # a push axis is a column after mode: its values are walkers of their own, not merged
+    text = (tmp_path / "boundaries.csv").read_text().splitlines()
+    head, body = text[0].split(","), [line.split(",") for line in text[1:]]
+    at = head.index("timing_pct")
+    wide = [head[:at] + ["duration_s"] + head[at:]] + [r[:at] + [d] + r[at:] for d in ("0.1", "0.2") for r in body]
+    (tmp_path / "wide.csv").write_text("\n".join(",".join(r) for r in wide) + "\n")
+    two = findings.table_of_limits(*findings.read_boundaries(tmp_path / "wide.csv"))
+    assert [(r["config"], r["duration_s"]) for r in two] == [("w", "0.1"), ("w", "0.2")]
+    assert all(r["a"] == rows[0]["a"] for r in two)
+
+
 def _pushed_case(overrides=None):
     """(cfg, walker, p, s) of the default walker from its start, both resets from 0.5 s, -60 N at 0.75 s
     for 0.1 s (numpy, one case): what the MuJoCo C baselines are checked on."""

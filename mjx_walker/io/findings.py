@@ -1,4 +1,4 @@
-"""The paper's three Fig. 5 findings, tested on a sweep's results (reads ``results.nc`` only).
+"""The paper's three Fig. 5 findings, tested on a sweep's results (its ``results.nc``, or its ``boundaries.csv``).
 
 For each walker (each ``config`` and walker-axis value of a results file) and each push timing:
 
@@ -14,6 +14,7 @@ unpushed gait failed in any of the compared modes (``baseline_ok = 0``) are repo
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -31,9 +32,34 @@ def _judge(gain: np.ndarray) -> dict:
 
 def table(ds) -> list[dict]:
     """One row per walker: the three findings with their average gains and timing counts."""
-    rows = results.boundaries(ds)
     keys = [d for d in ds["outcome"].dims if d not in ("mode", "timing_pct", "magnitude_N")]
-    modes = set(str(m) for m in ds["mode"].values)
+    return table_of_limits(results.boundaries(ds), keys)
+
+
+def read_boundaries(path) -> tuple[list[dict], list[str]]:
+    """``boundaries.csv`` (as the sweep writes it) as :func:`table_of_limits`'s rows and walker keys: every
+    column but ``mode``, ``timing_pct`` and the limits' own (walker axes before ``mode``, push axes after it).
+    Key values stay strings; limits found by bisection come back at the file's 6 significant digits."""
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        cols = list(reader.fieldnames or [])
+        if not {"mode", "timing_pct", "lower_N", "upper_N", "baseline_ok"} <= set(cols):
+            raise ValueError(f"{path}: no mode, timing_pct, lower_N, upper_N or baseline_ok column; not a sweep's "
+                             "boundaries.csv")
+        keys = [c for c in cols if c == "config" or c not in results.BOUNDARY_COLUMNS]
+        rows = []
+        for r in reader:
+            row = dict(r)
+            row.update(timing_pct=float(r["timing_pct"]), lower_N=float(r["lower_N"]), upper_N=float(r["upper_N"]),
+                       baseline_ok=r["baseline_ok"] == "True")
+            rows.append(row)
+    return rows, keys
+
+
+def table_of_limits(rows: list[dict], keys: list[str]) -> list[dict]:
+    """:func:`table` from the limits themselves (``limits.boundaries``' rows or :func:`read_boundaries`'),
+    ``keys``: the columns that name a walker."""
+    modes = set(str(r["mode"]) for r in rows)
     need = {"none", "contact", "off", "both"}
     if not need <= modes:
         raise ValueError(f"the findings compare all four reset modes; this results file has {sorted(modes)}")
@@ -76,9 +102,13 @@ def markdown(rows: list[dict]) -> str:
 
 
 def write(run_dir) -> list[dict]:
-    """``findings.json`` and ``findings.md`` in a sweep's run directory, from its ``results.nc``."""
+    """``findings.json`` and ``findings.md`` in a sweep's run directory, from its ``results.nc``, or where
+    that is not there (a map copied without its large results file) from its ``boundaries.csv``."""
     d = Path(run_dir)
-    rows = table(results.open_results(d))
+    if not (d / "results.nc").exists() and (d / "boundaries.csv").exists():
+        rows = table_of_limits(*read_boundaries(d / "boundaries.csv"))
+    else:
+        rows = table(results.open_results(d))
     (d / "findings.json").write_text(json.dumps(rows, indent=2, default=float) + "\n")
     (d / "findings.md").write_text(markdown(rows) + "\n")
     return rows
