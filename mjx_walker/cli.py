@@ -177,7 +177,8 @@ def _add_calibration(sub) -> None:
 def _add_bench(sub) -> None:
     be = sub.add_parser("bench", help="throughput benchmark: MJX (this device), MuJoCo C processes; writes JSON")
     be.add_argument("--batches", type=schema.arg_type({"kind": "integer", "lo": 1, "hi": 10_000_000}, "--batches"),
-                    nargs="+", default=None, help="batch sizes of the raw-throughput rows")
+                    nargs="*", default=None, help="batch sizes of the raw-throughput rows (none given: no raw row; "
+                    "default: 1 to 65,536 on a GPU, 1 / 16 / 64 on a CPU)")
     be.add_argument("--seconds", type=_num(0, 60, "s", "--seconds", lo_open=True), default=1.0,
                     help="simulated seconds per case in the raw rows")
     be.add_argument("--sweep", default=None, help="also time this sweep end to end (e.g. fig5)")
@@ -197,6 +198,11 @@ def _add_bench(sub) -> None:
                     help="walker config override for the raw rows (e.g. sim.jacobian=dense)")
     be.add_argument("--sweep-set", action="append", default=[], metavar="KEY=VALUE",
                     help="--set for the --sweep row (e.g. sim.contact_damping=implicit)")
+    be.add_argument("--calibrate", default=None, metavar="SPEC",
+                    help="also time generations of this calibration search at its last horizon (e.g. "
+                    "configs/calibrate.toml), with the --set overrides")
+    be.add_argument("--generations", type=schema.arg_type({"kind": "integer", "lo": 2, "hi": 1000}, "--generations"),
+                    default=3, help="generations of the --calibrate row (the first includes the compile)")
     be.add_argument("--out", default=None, help="results JSON (default benchmarks/results/<date>-<device>.json)")
     be.add_argument("--quiet", action="store_true")
     _add_precision(be)

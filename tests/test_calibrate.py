@@ -337,3 +337,26 @@ def test_a_scale_of_a_pattern_multiplies_every_coefficient_and_set_is_refused(tm
     p.write_text(spec_text.replace('kind = "scale"', 'kind = "set"'))
     with pytest.raises(ConfigError, match="with a scale kind only"):
         calibrate.load_spec(p)
+
+
+def test_bench_calibrate_row_times_generations_at_the_last_horizon(tmp_path):
+    """``mjx-walker bench --calibrate SPEC``: that many generations of the search at its last horizon (a
+    two-horizon spec still runs the last from the first generation), each generation's wall apart, the
+    spec's file untouched; the row's generation time is that of a generation after the first."""
+    import json
+
+    from mjx_walker.cli import main
+    text = _tiny_spec("[0.2, 0.4]").replace("modes_from_horizon_s = 12.0", "modes_from_horizon_s = 0.4")
+    p = tmp_path / "tiny.toml"
+    p.write_text(text)
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--batches", "--mujoco-c", "0", "--calibrate", str(p),
+                 "--generations", "2", "--set", "outcome.stall_window_s=1.0", "--out", str(out), "--quiet"]) == 0
+    rows = json.loads(out.read_text())
+    assert [r["engine"] for r in rows] == ["mjx-calibrate"]  # no batch given: no raw row
+    row = rows[0]
+    assert row["generations"] == 2 and row["horizon_s"] == 0.4 and row["n_modes"] == 4
+    assert row["batch"] == 4 * 4  # population 4 in the four modes, every generation
+    assert len(row["generation_s_each"]) == 2 and row["generation_s"] == row["generation_s_each"][1] > 0
+    assert row["overrides"]["outcome.stall_window_s"] == 1.0
+    assert p.read_text() == text

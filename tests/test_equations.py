@@ -421,3 +421,28 @@ def test_reference_transform_offset_scale_shift(cfg, plain_curves):
     np.testing.assert_allclose(mod[:, 1] - mean_knee, 2.0 * (base[:, 1] - mean_knee), atol=1e-12)
     shifted, _ = _angles(plain, phi - 0.5 * np.pi)
     np.testing.assert_allclose(mod[:, 0], shifted[:, 0], atol=1e-12)
+
+
+def test_desired_angles_harmonics_by_recurrence_equal_the_fourier_series(plain_curves):
+    """``desired_angles`` builds cos(k x), sin(k x) by angle addition: its angles and slopes equal the
+    series a0 + sum_k a_k cos(k x) + b_k sin(k x) and its derivative summed directly, to rounding in
+    float64 and to 1e-5 rad in float32 (jnp, as the engine runs it), over phases of several cycles."""
+    import jax.numpy as jnp
+    _, curves = plain_curves
+    coef = np.asarray(curves.coef, float)
+    n = (coef.shape[0] - 1) // 2
+    phi = np.linspace(-7.0, 13.0, 401)
+    x = phi[:, None] - curves.shift_rad
+    k = np.arange(1, n + 1)[:, None, None]
+    a, b = coef[1:n + 1][:, None, :], coef[n + 1:][:, None, :]
+    direct = coef[0] + curves.offset + curves.scale * (a * np.cos(k * x) + b * np.sin(k * x)).sum(0)
+    slope = curves.scale * (k * (b * np.cos(k * x) - a * np.sin(k * x))).sum(0)
+    th, dth = _angles(curves, phi)
+    np.testing.assert_allclose(th, direct, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dth, slope, rtol=0, atol=1e-11)
+    f32 = lambda v: jnp.asarray(v, jnp.float32)
+    th32, dth32 = reference.desired_angles(f32(coef), f32(curves.offset), f32(curves.scale),
+                                           f32(curves.shift_rad), f32(phi), xp=jnp)
+    assert th32.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(th32), direct, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(dth32), slope, rtol=0, atol=1e-4)

@@ -87,6 +87,29 @@ def test_lanes_equal_vmap_on_every_primitive_kind(seed, shift):
     assert_trees_equal(ref, got, atol=1e-12)
 
 
+def _branchy(x, i):
+    """A one-case function with lax.cond on a per-case predicate (and on a constant one)."""
+    far = jax.lax.cond(x[0] > 0.3, lambda: jnp.stack([jnp.sin(x[1]) / x[2], x[0] * 2.0]),
+                       lambda: jnp.full((2,), jnp.inf, x.dtype))
+    k = jax.lax.cond(i > 2, lambda: i * 3, lambda: -i)
+    const = jax.lax.cond(True, lambda: x[1] + 1.0, lambda: x[1] - 1.0)
+    return far, k, const
+
+
+@pytest.mark.parametrize("lo", [-1.0, 0.0, 1.0])  # some lanes take the branch, all of them, none
+def test_lanes_cond_equals_vmap(lo):
+    """``lax.cond`` on a per-lane predicate: each lane gets its own branch's value, whether some, all or
+    no lanes of the block take the second branch (under vmap both run and a select picks)."""
+    rng = np.random.default_rng(3)
+    n = 6
+    x = rng.uniform(lo, lo + 1.0, size=(n, 3))
+    x[:, 2] += 2.0
+    i = np.arange(n, dtype=np.int32)
+    ref = jax.jit(jax.vmap(_branchy))(x, i)
+    got = lane_eval(_branchy, x, i)
+    assert_trees_equal(ref, got, atol=1e-12)
+
+
 def test_lanes_name_a_primitive_they_do_not_know():
     with pytest.raises(NotImplementedError, match="cumsum"):
         lane_eval(lambda x: jnp.cumsum(x), np.ones((3, 4)))
@@ -134,15 +157,29 @@ def test_block_size_is_a_power_of_two_from_a_warp():
 
 @pytest.mark.slow
 def test_fused_kernel_equals_the_xla_chunk_over_one_second():
-    """64 cases (pushes of -150..+150 N at 0.3 s, four reset modes), 1 s of walking in one launch, a
-    snapshot after each right heel contact, interpret mode: every leaf equal to float64 rounding."""
+    """64 cases (pushes of -150..+150 N at 0.05 s, four reset modes), 1 s of walking in one launch, a
+    snapshot after each right heel contact, early acceptance's orbit check in half of them, interpret
+    mode: every leaf equal to float64 rounding."""
     cfg = config.load_config(None, FAST)
     w = walker.make_walker(cfg)
-    p, s = _cases(cfg, w, 64)
+    p, s = _cases(cfg, w, 64, push_s=0.05)
+    # early acceptance's orbit check on in the second block (at 30 steps after each right heel contact after
+    # the push; its distance is computed under lax.cond), against the initial state: every other case
+    # within a wide scale, the rest within a narrow one; 5 strides, so none is accepted inside the second
+    k = np.arange(64)
+    on = k >= 32
+    q0 = np.broadcast_to(np.asarray(s.qpos)[:, None, :], p.orbit_q.shape)
+    v0 = np.broadcast_to(np.asarray(s.qvel)[:, None, :], p.orbit_v.shape)
+    scale = np.where((k % 2 == 0)[:, None], 1e3, 1e-3) * np.ones((64, 3))
+    p = p.replace(orbit_q=q0.copy(), orbit_v=v0.copy(), orbit_scale=scale, orbit_strides=np.where(on, 5, 0).astype(np.int32),
+                  orbit_lag=np.full(64, 30, np.int32))
     steps = int(round(1.0 / w.dt))
     ref = jax.jit(make_chunk(w, steps, lags=(0,)))(p, s, (s,))
     got = jax.jit(make_fused_chunk(w, steps, lags=(0,), block=32))(p, s, (s,))
     assert_trees_equal(ref, got, atol=1e-8)
+    # the check ran: wide-scale cases counted a stride on the orbit, narrow-scale and check-off cases none
+    orb = np.asarray(got[0].on_orbit)
+    assert (orb[on & (k % 2 == 0)] > 0).sum() >= 8 and (orb[on & (k % 2 == 1)] == 0).all() and (orb[~on] == 0).all()
     # both paths were taken: cases that walked the whole second, and pushed cases that fell inside it
     out, end = np.asarray(ref[0].outcome), np.asarray(ref[0].step)
     assert (end[out == 0] == steps).all() and (out == 1).sum() >= 4 and (out == 0).sum() >= 32

@@ -403,9 +403,48 @@ class _Interp:
             return self.dynamic_update_slice(eqn, ins)
         if name.startswith("scatter"):
             return self.scatter(eqn, ins)
+        if name == "cond":
+            return self.cond(eqn, ins)
         if name == "dot_general":
             return [self._dot(ins[0], ins[1], p["dimension_numbers"], eqn.outvars[0].aval.dtype)]
         raise NotImplementedError(f"lanes: primitive '{name}' is not supported in the fused kernel")
+
+    def cond(self, eqn, ins):
+        """``lax.cond`` with a per-lane index: branch 0 for every lane, branch 1 only where some lane of
+        the block takes it (one block-uniform ``lax.cond``: a branch inside the kernel, not computed
+        when no lane needs it), then each lane's own result. A constant index runs its branch alone.
+
+        Why: a quantity needed at rare steps (the early-acceptance distance, once a stride) put under
+        ``lax.cond`` in the one-case step costs the kernel nothing at the other steps. Under ``vmap``
+        (the XLA backend) the same ``cond`` becomes a select of both branches, so both backends compute
+        the same values."""
+        index, ops = ins[0][()], list(ins[1:])
+        branches = eqn.params["branches"]
+        if is_const(index):
+            k = int(np.clip(np.asarray(index).item(), 0, len(branches) - 1))
+            return self._closed(branches[k], ops)
+        if len(branches) != 2:
+            raise NotImplementedError("lanes: a cond of more than two branches on a per-lane index")
+        avals = [v.aval for v in eqn.outvars]
+
+        def flat(outs):
+            return tuple(vector(e, self.lanes, a.dtype) for o, a in zip(outs, avals) for e in np.asarray(o).reshape(-1))
+
+        def unflat(vecs):
+            out, k = [], 0
+            for a in avals:
+                arr = np.empty(a.shape, object)
+                for idx in np.ndindex(a.shape):
+                    arr[idx] = vecs[k]
+                    k += 1
+                out.append(arr)
+            return out
+
+        take = vector(index, self.lanes, np.asarray(index).dtype if is_const(index) else index.dtype) != 0
+        f_out = flat(self._closed(branches[0], ops))
+        any_take = jnp.max(take.astype(jnp.int32)) > 0  # a reduction every backend has
+        t_out = jax.lax.cond(any_take, lambda: flat(self._closed(branches[1], ops)), lambda: f_out)
+        return unflat([jax.lax.select_n(take, f, t) for f, t in zip(f_out, t_out)])
 
     def _closed(self, closed, ins):
         if isinstance(closed, jcore.ClosedJaxpr):

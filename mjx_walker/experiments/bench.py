@@ -105,6 +105,39 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
     return row
 
 
+def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None) -> dict:
+    """The ``calibrate`` row: ``generations`` generations of the search ``spec_path`` at its last horizon from the
+    first generation (so every generation simulates the same: the whole population in every counted mode),
+    with the walker ``overrides`` (``--set``) added to the spec's own; the first generation's wall includes the
+    compile, the later ones' are the generation time."""
+    import dataclasses
+
+    from mjx_walker.experiments import calibrate
+
+    calib = calibrate.load_spec(spec_path)
+    h = calib.spec.horizons_s[-1]
+    spec = dataclasses.replace(calib.spec, max_generations=generations, horizons_s=(h,),
+                               modes_from_horizon_s=min(calib.spec.modes_from_horizon_s, h), stop_on_accept=False,
+                               overrides={**calib.spec.overrides, **overrides})
+    calib = dataclasses.replace(calib, spec=spec)
+    with tempfile.TemporaryDirectory(prefix="bench-calibrate-") as d:
+        calibrate.calibrate([calib], d, log=log or (lambda m: None))
+        import csv
+
+        with open(Path(d) / "history.csv") as fh:
+            hist = list(csv.DictReader(fh))
+    walls = [float(r["wall_s"]) for r in hist]
+    gens = np.diff([0.0] + walls)
+    later = gens[1:] if len(gens) > 1 else gens
+    cases = int(hist[-1]["cases"])
+    return {"engine": "mjx-calibrate", "device": _device_name(), "dtype": str(np.dtype(walker.native_dtype())),
+            "spec": str(spec_path), "batch": cases, "generations": len(gens), "horizon_s": h,
+            "n_modes": int(hist[-1]["n_modes"]), "population": spec.population,
+            "first_generation_s": float(gens[0]), "generation_s": float(np.median(later)),
+            "generation_s_each": [float(g) for g in gens], "sim_s_per_wall_s": float(hist[-1]["sim_s_per_wall_s"]),
+            "overrides": {**calib.spec.overrides}, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
 def cpu_row(batch: int, seconds: float, devices: int, overrides: dict | None = None) -> dict:
     """MJX on CPU over ``devices`` forced host devices (the raw rows' config ``overrides``, with the XLA
     backend), measured in a fresh subprocess."""
@@ -208,7 +241,7 @@ def _fmt(v) -> str:
 
 def table(rows: list[dict]) -> str:
     cols = ["engine", "dynamics", "backend", "device", "dtype", "dt_s", "batch", "steps_per_s", "us_per_step",
-            "case_s_decided_per_wall_s", "fig5_wall_s", "compile_s", "peak_bytes", "outcome_agreement", "ratio"]
+            "case_s_decided_per_wall_s", "fig5_wall_s", "generation_s", "compile_s", "peak_bytes", "outcome_agreement", "ratio"]
     lines = [" | ".join(cols), " | ".join("---" for _ in cols)]
     for r in rows:
         lines.append(" | ".join(_fmt(r.get(c)) for c in cols))
@@ -231,6 +264,10 @@ def main(args) -> list[dict]:
         sw = sweep_mod.load(args.sweep, sweep_set)
     else:
         sw = None
+    if getattr(args, "calibrate", None):  # loaded (and so validated) before anything runs
+        from mjx_walker.experiments import calibrate
+
+        calibrate.load_spec(args.calibrate)
     nproc = os.cpu_count() if args.mujoco_c is None else args.mujoco_c
     if nproc:
         if cfg.sim.contact_damping == "implicit" or (sw is not None and sw.variants[0].sim.contact_damping == "implicit"):
@@ -256,7 +293,9 @@ def main(args) -> list[dict]:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps([dict(r, **meta) for r in rows], indent=2, default=float) + "\n")
 
-    for b in (args.batches or ([1, 1024, 4096, 16384, 32768, 65536] if jax.default_backend() != "cpu" else [1, 16, 64])):
+    batches = args.batches if args.batches is not None else (
+        [1, 1024, 4096, 16384, 32768, 65536] if jax.default_backend() != "cpu" else [1, 16, 64])
+    for b in batches:
         rows.append(raw_row(cfg, b, args.seconds, getattr(args, "unroll", 1)))
         log(table(rows[-1:]))
         save()
@@ -264,6 +303,10 @@ def main(args) -> list[dict]:
     if sw is not None:
         run_dir = Path(args.sweep_out) if getattr(args, "sweep_out", None) else Path(tempfile.mkdtemp(prefix="bench-sweep-"))
         rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set))
+        log(table(rows[-1:]))
+        save()
+    if getattr(args, "calibrate", None):
+        rows.append(calibrate_row(args.calibrate, args.generations, overrides, None if args.quiet else log))
         log(table(rows[-1:]))
         save()
     for n in getattr(args, "cpu_devices", None) or []:

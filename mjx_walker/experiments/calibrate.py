@@ -625,7 +625,7 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
     """Run (or resume) one search per spec (or base) and seed, all populations in one batched rollout per
     generation.
 
-    ``calib_path``: one spec, or a list of specs; ``bases``: walker configs, each searched with the one
+    ``calib_path``: one spec, or a list of specs (paths, or loaded :class:`Calibration`); ``bases``: walker configs, each searched with the one
     spec in place of its ``base_config``. The walkers of one batch share the compiled model (body,
     joints, sim) and the recording settings. Returns the best record of each search (spec or base
     first, then seed). Outputs: with one search in ``out_dir`` itself; with ``seeds`` in
@@ -641,8 +641,8 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
             raise ConfigError("--bases: give one calibration spec and at least one base walker")
         specs = [load_spec(paths[0], b) for b in bases]
         stems = [c.base_config.stem for c in specs]
-    else:
-        specs = [load_spec(p) for p in paths]
+    else:  # a loaded Calibration is taken as it is (bench's generation row shortens a shipped search)
+        specs = [p if isinstance(p, Calibration) else load_spec(p) for p in paths]
         stems = [c.path.stem for c in specs]
     if len(set(stems)) != len(stems):
         raise ConfigError(f"{'--bases' if bases is not None else 'calibration specs'} {stems}: each search of one "

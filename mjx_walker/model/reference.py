@@ -25,7 +25,6 @@ from importlib import resources
 import numpy as np
 
 from mjx_walker.config.walker_config import ReferenceConfig
-from mjx_walker.model._xp import usum
 
 HC_FRAME, NEXT_HC_FRAME, TO_FRAME = 28, 97, 70
 """Winter Appendix A events: right heel contact, next right heel contact, right toe-off."""
@@ -104,15 +103,28 @@ def desired_angles(coef, offset, scale, shift_rad, phi, xp=np):
 
     Each joint is evaluated at its own shifted phase phi - shift_j; the mean (a0) is kept, the
     oscillation about it scaled, and the offset added.
+
+    The harmonics cos(k x), sin(k x), k = 2..n, come from cos x and sin x by the angle-addition
+    recurrence, not from 2 n sines and cosines: the same values to rounding (an error growing about
+    linearly in k, below 1e-6 in float32 for the n = 8 harmonics used), for two of them a joint. In
+    the fused kernel a sine is a polynomial of about 25 operations, and the 2 x 3 x 2 n of them were a
+    quarter of the step.
     """
     ph = phi[..., None] - shift_rad  # (..., 3)
     n = (coef.shape[0] - 1) // 2
-    k = xp.arange(1, n + 1, dtype=coef.dtype)
-    kp = ph[..., None, :] * k[:, None]  # (..., n, 3)
-    c, s = xp.cos(kp), xp.sin(kp)
     a, b = coef[1:n + 1], coef[n + 1:]
-    osc = usum(c * a, -2) + usum(s * b, -2)
-    dosc = usum(-s * k[:, None] * a, -2) + usum(c * k[:, None] * b, -2)
+    c1, s1 = xp.cos(ph), xp.sin(ph)
+    c, s = c1, s1
+    sum_c = sum_s = dsum_c = dsum_s = None
+    for k in range(1, n + 1):
+        if k > 1:
+            c, s = c * c1 - s * s1, s * c1 + c * s1  # cos / sin of k x from those of (k - 1) x
+        terms = (c * a[k - 1], s * b[k - 1], -s * (k * a[k - 1]), c * (k * b[k - 1]))
+        if k == 1:
+            sum_c, sum_s, dsum_c, dsum_s = terms
+        else:  # in index order, as a sum over the harmonics would be
+            sum_c, sum_s, dsum_c, dsum_s = (u + t for u, t in zip((sum_c, sum_s, dsum_c, dsum_s), terms))
+    osc, dosc = sum_c + sum_s, dsum_c + dsum_s
     return coef[0] + offset + scale * osc, scale * dosc
 
 

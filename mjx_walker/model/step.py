@@ -131,8 +131,13 @@ def _orbit(w: walker.Walker, p: WalkerParams, s: State, qpos, qvel, phi, last_hc
     if not w.index.has_root:
         return s.on_orbit, s.accepted
     after = last_hc_right >= push.start(p, s) + p.push_steps  # the heel contact came after the push
-    near = outcome.orbit_distance(qpos, qvel, phi, p.orbit_q, p.orbit_v, p.orbit_phi, p.orbit_scale) <= 1.0
     check = (s.step - last_hc_right == p.orbit_lag) & after & (p.orbit_strides > 0)
+    # the distance only where a check is due (once a stride): in the fused kernel the other steps skip it
+    # (engine.lanes' cond); under vmap both branches run and the select keeps the same values
+    dist = jax.lax.cond(check, lambda: outcome.orbit_distance(qpos, qvel, phi, p.orbit_q, p.orbit_v, p.orbit_phi,
+                                                               p.orbit_scale),
+                        lambda: jnp.full((), jnp.inf, qpos.dtype))
+    near = dist <= 1.0
     # a heel contact before the last one's check came (a stride shorter than the lag) breaks the run
     missed = (last_hc_right == s.step) & (s.step - s.last_hc[0] < p.orbit_lag)
     count = jnp.where(check, jnp.where(near, s.on_orbit + 1, 0), jnp.where(missed, 0, s.on_orbit))
