@@ -41,8 +41,12 @@ def main() -> None:
     ap.add_argument("--check-launches", type=int, default=0,
                     help="then the agreement with the XLA chunk: the same cases pushed at -100..+100 N at 0.3 s "
                          "(the four reset modes in turn), this many launches of both backends")
+    ap.add_argument("--constants", choices=("none", "walker", "all"), default="none",
+                    help="parameter leaves compiled into the kernel as constants (kernel_sass.py's --constants)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
+    if a.check_launches and a.constants == "all":
+        ap.error("--check-launches with --constants all: the check's cases differ in their pushes and reset modes")
 
     from fused_step import agreement, batch_of, setup  # this folder's shared setup and check
 
@@ -53,7 +57,8 @@ def main() -> None:
 
     cfg, w, doc = setup(a.config, a.set)
     doc.update(backend=a.backend, math=a.math if a.backend == "pallas" else None, steps=a.steps, cases=a.cases,
-               block=(a.block or block_size(a.cases)) if a.backend == "pallas" else None)
+               block=(a.block or block_size(a.cases)) if a.backend == "pallas" else None,
+               constants=a.constants if a.backend == "pallas" else None)
 
     def save(**kw):
         doc.update(kw)
@@ -66,11 +71,14 @@ def main() -> None:
     p = engine.batch([p1] * a.cases)
     p = p.replace(stop_step=np.full(a.cases, 10 ** 8, np.int32))
     s = engine.init_batch(w, p)
+    from kernel_sass import constants_of
+
+    consts = constants_of(p, a.constants)  # on the host batch
     p, s = jax.device_put((p, s))
     if a.backend == "xla":
         fn = jax.jit(make_chunk(w, a.steps))
     else:
-        fn = jax.jit(make_fused_chunk(w, a.steps, block=a.block, poly_math=a.math == "poly"))
+        fn = jax.jit(make_fused_chunk(w, a.steps, block=a.block, poly_math=a.math == "poly", constants=consts))
     t0 = time.perf_counter()
     lowered = fn.lower(p, s, None)
     save(lower_s=time.perf_counter() - t0, lowered_chars=len(lowered.as_text()))

@@ -35,7 +35,22 @@ import time
 from pathlib import Path
 
 
-def ttir(config, sets, block: int, steps: int) -> str:
+def constants_of(p, which: str) -> dict:
+    """The ``constants`` of :func:`make_fused_chunk` for ``--constants``: none, every leaf (``all``), or
+    the walker's own parameters (``walker``: all but ``programs.PER_CASE``, what the engine compiles in)."""
+    import jax
+
+    from mjx_walker.engine.kernel import uniform_leaves
+    from mjx_walker.engine.programs import PER_CASE
+
+    if which == "none":
+        return {}
+    names = [jax.tree_util.keystr(k).lstrip(".") for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+    uni = uniform_leaves(p)
+    return {i: v for i, v in uni.items() if which == "all" or not names[i].startswith(PER_CASE)}
+
+
+def ttir(config, sets, block: int, steps: int, constants: str = "none") -> str:
     """The Triton module (text) of the fused chunk of ``block`` cases, lowered for CUDA on this host."""
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     os.environ["JAX_ENABLE_X64"] = "0"
@@ -64,7 +79,7 @@ def ttir(config, sets, block: int, steps: int) -> str:
         cfg, w, _ = setup(config, sets)
         p = batch([walker.params_from_config(cfg, xp=np)] * block)
         s = init_batch(w, p)
-        chunk = make_fused_chunk(w, steps, interpret=False, block=block)
+        chunk = make_fused_chunk(w, steps, interpret=False, block=block, constants=constants_of(p, constants))
         leaves, tree = jax.tree_util.tree_flatten((p, s, None))
         flat = jax.jit(lambda *xs: jax.tree_util.tree_leaves(chunk(*jax.tree_util.tree_unflatten(tree, xs))))
         export.export(flat, platforms=("cuda",),
@@ -118,6 +133,10 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--block", type=int, default=32, help="cases per program (32: one warp, the batch-1 kernel)")
     ap.add_argument("--steps", type=int, default=1000, help="steps per launch")
+    ap.add_argument("--constants", choices=("none", "walker", "all"), default="none",
+                    help="parameter leaves compiled into the kernel as constants (make_fused_chunk's constants): none, "
+                         "the walker's own (all but a sweep's per-case leaves: pushes, reset modes, stop steps, "
+                         "acceptance references), or all")
     ap.add_argument("--label", default="", help="what this row measures (e.g. the code version)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
@@ -127,7 +146,7 @@ def main(argv=None) -> int:
 
     bin_dir = Path(triton.__file__).parent / "backends" / "nvidia" / "bin"
     t0 = time.perf_counter()
-    text = ttir(a.config, a.set, a.block, a.steps)
+    text = ttir(a.config, a.set, a.block, a.steps, a.constants)
     lower_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as d:
         src = Path(d) / "kernel.ttir"
@@ -145,7 +164,7 @@ def main(argv=None) -> int:
                               check=True).stdout
     num = lambda pat: int(re.search(pat, info).group(1)) if re.search(pat, info) else None
     row = {"label": a.label, "date": datetime.datetime.now().isoformat(timespec="seconds"), "block": a.block,
-           "steps": a.steps, "config": a.config, "set": a.set, "triton": triton.__version__, "target": "sm_90a",
+           "steps": a.steps, "constants": a.constants, "config": a.config, "set": a.set, "triton": triton.__version__, "target": "sm_90a",
            "ttir_chars": len(text), "lower_s": lower_s, "triton_compile_s": compile_s,
            "registers": num(r"Used (\d+) registers"), "stack_bytes": num(r"(\d+) bytes stack frame"),
            "spill_store_bytes": num(r"(\d+) bytes spill stores"), "spill_load_bytes": num(r"(\d+) bytes spill loads"),

@@ -356,3 +356,66 @@ def test_fused_kernel_equals_the_xla_chunk_with_a_feedforward():
     # the share reached the muscles: different shares, different activations
     act = np.asarray(ref[0].act)
     assert np.abs(act[0] - act[-1]).max() > 1e-3
+
+
+def test_uniform_leaves_are_the_parameters_every_case_shares():
+    """``kernel.uniform_leaves``: a leaf is offered as a constant only if every case holds the same value
+    (NaN equal to NaN), with one case's value; a leaf that differs in one case stays data."""
+    from mjx_walker.engine.kernel import uniform_leaves
+
+    cfg = config.load_config(None, FAST)
+    p1 = walker.params_from_config(cfg, xp=np)
+    p = batch([p1] * 5)
+    names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+    assert len(uniform_leaves(p)) == len(names)
+    f = p.push_force.copy()
+    f[3] = 10.0
+    arms = p.arms.copy()
+    arms[:, 0, 0] = np.nan
+    u = uniform_leaves(p.replace(push_force=f, arms=arms))
+    assert names.index(".push_force") not in u and names.index(".arms") in u
+    assert np.isnan(u[names.index(".arms")][0, 0]) and u[names.index(".arms")].shape == p.arms.shape[1:]
+
+
+@pytest.mark.slow
+def test_fused_kernel_with_the_shared_parameters_as_constants_equals_the_xla_chunk():
+    """The leaves every case shares compiled into the kernel as constants (``constants``), the pushes and
+    reset modes still data: 32 cases over 0.3 s equal to the XLA chunk to float64 rounding."""
+    from mjx_walker.engine.kernel import uniform_leaves
+
+    cfg = config.load_config(None, FAST)
+    w = walker.make_walker(cfg)
+    p, s = _cases(cfg, w, 32, push_s=0.05)
+    consts = uniform_leaves(p)
+    names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+    assert names.index(".push_force") not in consts and names.index(".reset_mode") not in consts
+    assert names.index(".f_max") in consts and len(consts) > len(names) - 6
+    steps = 300
+    ref = jax.jit(make_chunk(w, steps))(p, s, None)
+    got = jax.jit(make_fused_chunk(w, steps, block=32, constants=consts))(p, s, None)
+    assert_trees_equal(ref, got, atol=1e-8)
+    assert np.ptp(np.asarray(ref[0].qvel)[:, 0]) > 0.1  # the pushes (data, not constants) moved the cases apart
+
+
+
+def test_programs_compile_the_walkers_own_parameters_in_and_refuse_a_batch_without_them():
+    """The fused backend's programs take the walker's own parameters (not the per-case ones: pushes, modes,
+    stop steps) as the kernel's constants from the first batch, and refuse a later batch whose value of
+    one differs (it would get another walker's results); per-case leaves may differ. XLA: no constants."""
+    from mjx_walker import engine
+
+    cfg = config.load_config(None, dict(FAST, **{"sim.backend": "pallas"}))
+    w = walker.make_walker(cfg)
+    p = batch([walker.params_from_config(cfg, xp=np)] * 4)
+    names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+    progs = engine.Programs(w, 10, store=None)
+    progs.fix_constants(p)
+    assert names.index(".f_max") in progs.constants and names.index(".push_force") not in progs.constants
+    assert names.index(".stop_step") not in progs.constants and names.index(".reset_mode") not in progs.constants
+    progs.fix_constants(p.replace(push_force=np.linspace(-50.0, 50.0, 4), reset_mode=np.arange(4, dtype=np.int32)))
+    with pytest.raises(ValueError, match=r"parameters\.f_max: these programs compiled it in as a constant"):
+        progs.fix_constants(p.replace(f_max=p.f_max * 1.01))
+    wx = walker.make_walker(config.load_config(None, FAST))
+    xla = engine.Programs(wx, 10, store=None)
+    xla.fix_constants(p)
+    assert xla.constants == {}

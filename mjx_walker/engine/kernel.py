@@ -76,11 +76,10 @@ def _padded_rows(n: int) -> int:
     return 1 << max(0, math.ceil(math.log2(max(n, 1))))
 
 
-def _pack(leaves, layout, rows, kind, dtype, blk, nblocks):
+def _pack(leaves, layout, rows, kind, dtype, blk, nblocks, n):
     """(nblocks, rows, blk) of the leaves of ``kind``: block j holds cases j*blk.. as lanes, every scalar
     of a leaf a row; the last case repeated into the padding lanes. (A block's strides do not depend on
     the number of blocks, so one compiled kernel serves every batch size of a block size.)"""
-    n = leaves[0].shape[0]
     parts = [x.reshape(n, -1).astype(dtype) for x, lf in zip(leaves, layout) if lf.kind == kind and lf.size]
     a = jnp.concatenate(parts, axis=1) if parts else jnp.zeros((n, 0), dtype)
     a = jnp.pad(a, ((0, 0), (0, _padded_rows(rows) - a.shape[1])))
@@ -190,15 +189,29 @@ def block_size(cases: int, limit: int = 128) -> int:
     return max(32, min(limit, 1 << max(0, math.ceil(math.log2(max(cases, 1))))))
 
 
+def uniform_leaves(p) -> dict[int, np.ndarray]:
+    """``{leaf index: value}`` of the parameter leaves (host arrays, case axis first) that hold the same value
+    in every case: what :func:`make_fused_chunk` can compile in as ``constants``."""
+    out = {}
+    for i, x in enumerate(jax.tree_util.tree_leaves(p)):
+        x = np.asarray(x)
+        if x.shape[0] and np.array_equal(x, np.broadcast_to(x[:1], x.shape), equal_nan=x.dtype.kind == "f"):
+            out[i] = x[0].copy()
+    return out
+
+
 def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None,
                      lags: tuple[int, ...] = (), block: int | None = None, interpret: bool | None = None,
-                     poly_math: bool = True):
+                     poly_math: bool = True, constants: dict[int, np.ndarray] | None = None):
     """``(p, s, snap) -> (s, snap, records)``: ``make_chunk``'s chunk as one Pallas kernel (module doc).
 
     ``block``: cases per program (None: :func:`block_size`); ``interpret``: Pallas interpret mode (None:
     on a CPU); ``poly_math``: float32 sin / cos / tanh as branch-free polynomials (``lanes.POLY``: error
     below 3e-7, against libdevice's ~300 instructions a call, which dominate the kernel's compile);
-    float64 is unaffected."""
+    float64 is unaffected; ``constants``: ``{parameter leaf index: one case's value}`` (:func:`uniform_leaves`)
+    compiled into the kernel as constants, folded on the host with the step's other constants, and neither
+    loaded nor carried; the caller vouches that every case of the batch holds that value (the chunk's
+    results are those of the batch with it). A measured option: each set of values is a kernel of its own."""
     if w.planar is None:
         raise ValueError("the fused kernel needs sim.dynamics = 'planar' (MJX's own dynamics are not fused)")
     if recorder is not None and chunk_steps % recorder.every:
@@ -218,10 +231,15 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         carry_in = (s, snap)
         closed, _ = lanes.trace(one, case(p), *case(carry_in))
         stop_closed, _ = lanes.trace(done_fn, case(p), case(s))
-        p_leaves = jax.tree_util.tree_leaves(p)
+        all_p = jax.tree_util.tree_leaves(p)
+        fixed = {i: lanes.const_array(np.asarray(v, all_p[i].dtype)) for i, v in (constants or {}).items()}
+        for i, v in fixed.items():
+            if v.shape != tuple(all_p[i].shape[1:]):
+                raise ValueError(f"constants[{i}]: shape {v.shape}, the leaf's case shape is {all_p[i].shape[1:]}")
+        p_leaves = [x for i, x in enumerate(all_p) if i not in fixed]  # the leaves loaded as data
         c_leaves, c_tree = jax.tree_util.tree_flatten(carry_in)
         fdt = next((x.dtype for x in c_leaves if jnp.issubdtype(x.dtype, jnp.floating)), jnp.float32)
-        p_lay, p_rows = _layout(p_leaves)
+        p_lay, p_rows = _layout(p_leaves) if p_leaves else ([], {"f": 0, "i": 0})
         c_lay, c_rows = _layout(c_leaves)
         n_s = len(jax.tree_util.tree_leaves(s))
         rec_closed = rec_lay = rec_tree = None
@@ -243,7 +261,8 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
             keep = (lambda pc: pc) if not gpu else (lambda pc: jax.tree_util.tree_map(_opaque, pc))
 
             def p_arrays(pc):
-                return _arrays({"f": list(pc[0]), "i": list(pc[1])}, p_lay)
+                data = iter(_arrays({"f": list(pc[0]), "i": list(pc[1])}, p_lay))
+                return [fixed[i] if i in fixed else next(data) for i in range(len(all_p))]
 
             def advance(flat, pc):
                 new = lanes.run(closed, p_arrays(pc) + _unflat(flat, c_lay), blk, poly_math)
@@ -286,8 +305,8 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
             of[...] = _join_rows(rows["f"])
             oi[...] = _join_rows(rows["i"])
 
-        packed_p = {k: _pack(p_leaves, p_lay, p_rows[k], k, fdt if k == "f" else INT, blk, nblocks) for k in "fi"}
-        packed_c = {k: _pack(c_leaves, c_lay, c_rows[k], k, fdt if k == "f" else INT, blk, nblocks) for k in "fi"}
+        packed_p = {k: _pack(p_leaves, p_lay, p_rows[k], k, fdt if k == "f" else INT, blk, nblocks, n) for k in "fi"}
+        packed_c = {k: _pack(c_leaves, c_lay, c_rows[k], k, fdt if k == "f" else INT, blk, nblocks, n) for k in "fi"}
         spec = lambda a: pl.BlockSpec((None, a.shape[1], blk), lambda j: (j, 0, 0))
         out_shape = [jax.ShapeDtypeStruct(packed_c[k].shape, packed_c[k].dtype) for k in "fi"]
         out_specs = [spec(packed_c[k]) for k in "fi"]

@@ -333,6 +333,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     if resume and ckpt is not None and ckpt.is_file():
         k = k0 = info["resumed_at_chunk"] = hb.restore(ckpt_mod.load(ckpt, fingerprint, hb.s, hb.snap))
     programs, own_programs = _programs_for(w, programs, (chunk_steps, recorder, lags, unroll))
+    programs.fix_constants(hb.p)  # the fused kernel's constants (or the check of them), from the host batch
     misses0 = programs.misses
     stepper = _Stepper(programs, pl.devices, max_block, info)
     if precompile:  # every bucket this rollout can reach (the current one first), compiled side by side

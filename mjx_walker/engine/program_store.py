@@ -109,12 +109,16 @@ class Store:
         """Programs read, written and not storable so far (:data:`COUNTS`)."""
         return {"loaded": self.loaded, "saved": self.saved, "failed": len(self.failed)}
 
-    def key(self, w, setup: tuple, signature: tuple) -> str:
+    def key(self, w, setup: tuple, signature: tuple, constants: str = "") -> str:
+        """The program's file name: everything its text depends on (``constants``: the digest of the fused
+        kernel's constant parameters, ``programs.walker_constants``)."""
         chunk_steps, recorder, lags, unroll = setup
         dev = jax.devices()[0]
         parts = (source_hash(), _versions(), dev.platform,
                  getattr(dev, "device_kind", ""), bool(jax.config.jax_enable_x64), repr(w.key), w.fixed_trunk,
                  w.backend, chunk_steps, _recorder_id(recorder), tuple(lags), unroll, repr(signature))
+        if constants:  # (no constants: the key of before, so stored programs stay valid)
+            parts = parts + (constants,)
         return hashlib.sha256(repr(parts).encode()).hexdigest()[:40]
 
     def lower(self, fn, args, out_tree, key: str):

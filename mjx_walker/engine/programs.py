@@ -18,13 +18,45 @@ from mjx_walker.model import walker
 
 
 def chunk_program(w: walker.Walker, chunk_steps: int, recorder: Recorder | None = None, lags: tuple[int, ...] = (),
-                  unroll: int = 1):
+                  unroll: int = 1, constants: dict | None = None):
     """The chunk function of the walker's backend (``sim.backend``): ``make_chunk`` (XLA) or the fused
-    Pallas kernel (``kernel.make_fused_chunk``; ``unroll`` does not apply). Same signature and results."""
+    Pallas kernel (``kernel.make_fused_chunk``, with ``constants``; ``unroll`` does not apply). Same
+    signature and results."""
     if w.backend == "pallas":
         from mjx_walker.engine.kernel import make_fused_chunk
-        return make_fused_chunk(w, chunk_steps, recorder, tuple(lags))
+        return make_fused_chunk(w, chunk_steps, recorder, tuple(lags), constants=constants)
     return make_chunk(w, chunk_steps, recorder, tuple(lags), unroll)
+
+
+PER_CASE = ("stop_step", "orbit_", "reset_", "push_", "delay_start", "init_")
+"""Parameter leaves (name prefixes) that differ between the cases of a sweep of one walker: pushes, reset
+modes, stop steps, early-acceptance references, initial states. The fused kernel keeps them as data."""
+
+
+def walker_constants(w: walker.Walker, p) -> dict[int, np.ndarray]:
+    """What the fused kernel compiles in as constants for the host batch ``p``: every parameter leaf that is
+    not a per-case one (:data:`PER_CASE`) and holds the same value in every case (the walker's own
+    parameters, in a sweep of one walker or a calibration's unsearched ones); ``{}`` on the XLA backend.
+
+    Why: the kernel carries each parameter in a register through its step loop; the walker's 265 spill,
+    and folded on the host (x * 1, x * 0, constant arithmetic) they cost no instruction at all. Per-case
+    values stay data, so a sweep's cases never make a kernel each."""
+    if w.backend != "pallas":
+        return {}
+    from mjx_walker.engine.kernel import uniform_leaves
+
+    names = [jax.tree_util.keystr(k).lstrip(".") for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+    return {i: v for i, v in uniform_leaves(p).items() if not names[i].startswith(PER_CASE)}
+
+
+def _digest(constants: dict) -> str:
+    import hashlib
+    h = hashlib.sha256()
+    for i in sorted(constants):
+        v = np.ascontiguousarray(constants[i])
+        h.update(repr((i, str(v.dtype), v.shape)).encode())
+        h.update(v.tobytes())
+    return h.hexdigest()[:20]
 
 
 def has_lapack(lowered) -> bool:
@@ -85,6 +117,7 @@ class Programs:
                  lags: tuple[int, ...] = (), unroll: int = 1, store: "program_store.Store | None | str" = "default"):
         self.w = w
         self.setup = (chunk_steps, recorder, tuple(lags), unroll)
+        self.constants: dict | None = None  # the fused kernel's (fix_constants), fixed before the first lowering
         self.chunk = chunk_program(w, chunk_steps, recorder, tuple(lags), unroll)
         self.jitted = jax.jit(self.chunk)
         if store == "default":
@@ -100,6 +133,26 @@ class Programs:
         self.events: list[tuple] = []
         self._ahead = False  # some program was compiled ahead (from then on, one compiled on demand is a miss)
         self.misses = 0
+
+    def fix_constants(self, p) -> None:
+        """Fix the fused kernel's constants from the host batch ``p`` (:func:`walker_constants`) on first use;
+        later, check that ``p`` holds every one of them in every case (a ValueError naming the leaf if not:
+        these programs would give that batch another walker's results). Before any program is lowered;
+        programs lowered before it keep no constants."""
+        if self.constants is None:
+            self.constants = walker_constants(self.w, p)
+            if self.constants:
+                chunk_steps, recorder, lags, unroll = self.setup
+                self.chunk = chunk_program(self.w, chunk_steps, recorder, lags, unroll, self.constants)
+                self.jitted = jax.jit(self.chunk)
+            return
+        leaves = jax.tree_util.tree_leaves(p)
+        names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+        for i, v in self.constants.items():
+            x = np.asarray(leaves[i])
+            if not np.array_equal(x, np.broadcast_to(v, x.shape), equal_nan=x.dtype.kind == "f"):
+                raise ValueError(f"parameters{names[i]}: these programs compiled it in as a constant of the fused "
+                                 "kernel, and this batch holds other values; make new programs for it")
 
     def _note(self, what: str, n: int, t0: float) -> None:
         t1 = time.perf_counter()
@@ -128,10 +181,12 @@ class Programs:
 
     def _lower(self, args):
         t0 = time.perf_counter()
+        if self.constants is None:  # lowered before any batch was seen: no constants, from now on
+            self.constants = {}
         with _LOWERING:  # one lowering at a time in the process, whichever thread asks
             lowered = None
             if self._stored(args):
-                key = self.store.key(self.w, self.setup, _signature(args))
+                key = self.store.key(self.w, self.setup, _signature(args), _digest(self.constants))
                 try:
                     lowered = self.store.lower(self.chunk, args, self._out_tree(args), key)
                 except Exception as e:  # e.g. a custom call jax.export refuses: lower it as without a store
@@ -231,6 +286,8 @@ def compile_ahead(programs: Programs, p, s, snapshot=None, *, compact: bool = Fa
     programs=programs)`` with these arguments will need (``p``, ``s``: the batch, or arrays of its
     shapes and dtypes; ``snapshot``: the rollout's ``snapshot`` argument; ``background``: lower them in
     a thread too, see :meth:`Programs.ahead`)."""
+    if not isinstance(jax.tree_util.tree_leaves(p)[0], jax.ShapeDtypeStruct):  # values: the kernel's constants
+        programs.fix_constants(jax.device_get(p))
     pl = plan(int(np.shape(s.step)[0]), devices, min_bucket, single=in_place(programs.w))
     snap = tuple(s for _ in snapshot_lags(snapshot)) or None
     programs.ahead(ahead_args(p, s, snap, pl.sizes if compact else [pl.Bp], pl.devices, max_block),
