@@ -10,7 +10,8 @@
 #   fused      the fused backend (sim.backend = pallas): agreement with XLA, latency and throughput, raw rows beside
 #              the compiled MuJoCo C baseline (needs numba) and JAX on 16 CPU devices, fig5 cold and warm against XLA
 #   kernel     the fused kernel alone (benchmarks/kernel_compile.py): lowering, compile and us a step at 1 and 65,536
-#              cases, and its agreement with the XLA chunk at 4,096 pushed cases
+#              cases, without and with the walker's parameters as constants (what the engine compiles), and its
+#              agreement with the XLA chunk at 4,096 pushed cases
 #   calibrate  one calibration generation (configs/calibrate.toml, population 512 x 4 modes, 60 s horizon) on the
 #              fused backend with the fast settings, 3 generations (the first with its compile)
 #   raw        raw steps/s of the planar dynamics at 16,384 / 65,536 cases, MJX on the host CPU with 1 / 4 / 16
@@ -63,8 +64,10 @@ for target in "$@"; do
       mj sweep fig5 --out "$W/fig5_xla" --quiet
       mj compare "$W/fig5_xla" "$W/fig5_pallas_warm" --out "$W/compare_fig5_xla_vs_pallas.json" ;;
     kernel)
-      for c in 1 65536; do run python3 benchmarks/kernel_compile.py --cases $c --repeats 5 --out "$W/kernel_$c.json"; done
-      run python3 benchmarks/kernel_compile.py --cases 4096 --check-launches 3 --out "$W/kernel_check.json" ;;
+      for k in none walker; do for c in 1 65536; do
+        run python3 benchmarks/kernel_compile.py --cases $c --repeats 5 --constants $k --out "$W/kernel_${k}_$c.json"
+      done; done
+      run python3 benchmarks/kernel_compile.py --cases 4096 --check-launches 3 --constants walker --out "$W/kernel_check.json" ;;
     calibrate) mj bench --batches --mujoco-c 0 $FAST --set sim.backend=pallas --calibrate configs/calibrate.toml \
                  --generations 3 --out "$W/bench_calibrate.json" --quiet ;;
     raw) mj bench --batches 16384 65536 --seconds 1 --mujoco-c 16 --cpu-devices 1 4 16 --cpu-batch 256 \
