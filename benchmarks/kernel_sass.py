@@ -36,18 +36,13 @@ from pathlib import Path
 
 
 def constants_of(p, which: str) -> dict:
-    """The ``constants`` of :func:`make_fused_chunk` for ``--constants``: none, every leaf (``all``), or
-    the walker's own parameters (``walker``: all but ``programs.PER_CASE``, what the engine compiles in)."""
-    import jax
-
+    """The ``constants`` of :func:`make_fused_chunk` for ``--constants``: none, every leaf the cases share
+    (``all``), or the walker's own parameters (``walker``: ``programs.walker_leaves``, what the engine
+    compiles in)."""
     from mjx_walker.engine.kernel import uniform_leaves
-    from mjx_walker.engine.programs import PER_CASE
+    from mjx_walker.engine.programs import walker_leaves
 
-    if which == "none":
-        return {}
-    names = [jax.tree_util.keystr(k).lstrip(".") for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
-    uni = uniform_leaves(p)
-    return {i: v for i, v in uni.items() if which == "all" or not names[i].startswith(PER_CASE)}
+    return {"none": dict, "all": lambda: uniform_leaves(p), "walker": lambda: walker_leaves(p)}[which]()
 
 
 def ttir(config, sets, block: int, steps: int, constants: str = "none") -> str:

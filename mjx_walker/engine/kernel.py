@@ -153,18 +153,11 @@ def _into_rows(rows: dict, flat, layout) -> dict:
 
 def _flat(arrays, layout, block) -> list:
     """Every element of the lane arrays as a (block,) vector of its leaf's dtype, in layout order."""
-    return [lanes.vector(e, block, lf.dtype) for a, lf in zip(arrays, layout) for e in a.reshape(-1)]
+    return lanes.flatten(arrays, [lf.dtype for lf in layout], block)
 
 
 def _unflat(flat, layout) -> list[np.ndarray]:
-    out, k = [], 0
-    for lf in layout:
-        a = np.empty(lf.shape, object)
-        for idx in np.ndindex(lf.shape):
-            a[idx] = flat[k]
-            k += 1
-        out.append(a)
-    return out
+    return lanes.unflatten(flat, [lf.shape for lf in layout])
 
 
 _MOV = {np.dtype(np.float32): ("mov.f32 $0, $1;", "=f,f"), np.dtype(np.float64): ("mov.f64 $0, $1;", "=d,d"),
@@ -189,13 +182,19 @@ def block_size(cases: int, limit: int = 128) -> int:
     return max(32, min(limit, 1 << max(0, math.ceil(math.log2(max(cases, 1))))))
 
 
+def holds(x, value) -> bool:
+    """Whether every case of the batched host leaf ``x`` (case axis first) holds ``value`` (NaN equal to NaN)."""
+    x = np.asarray(x)
+    return np.array_equal(x, np.broadcast_to(value, x.shape), equal_nan=x.dtype.kind == "f")
+
+
 def uniform_leaves(p) -> dict[int, np.ndarray]:
     """``{leaf index: value}`` of the parameter leaves (host arrays, case axis first) that hold the same value
     in every case: what :func:`make_fused_chunk` can compile in as ``constants``."""
     out = {}
     for i, x in enumerate(jax.tree_util.tree_leaves(p)):
         x = np.asarray(x)
-        if x.shape[0] and np.array_equal(x, np.broadcast_to(x[:1], x.shape), equal_nan=x.dtype.kind == "f"):
+        if x.shape[0] and holds(x, x[:1]):
             out[i] = x[0].copy()
     return out
 
@@ -239,7 +238,7 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         p_leaves = [x for i, x in enumerate(all_p) if i not in fixed]  # the leaves loaded as data
         c_leaves, c_tree = jax.tree_util.tree_flatten(carry_in)
         fdt = next((x.dtype for x in c_leaves if jnp.issubdtype(x.dtype, jnp.floating)), jnp.float32)
-        p_lay, p_rows = _layout(p_leaves) if p_leaves else ([], {"f": 0, "i": 0})
+        p_lay, p_rows = _layout(p_leaves)
         c_lay, c_rows = _layout(c_leaves)
         n_s = len(jax.tree_util.tree_leaves(s))
         rec_closed = rec_lay = rec_tree = None

@@ -426,25 +426,13 @@ class _Interp:
         if len(branches) != 2:
             raise NotImplementedError("lanes: a cond of more than two branches on a per-lane index")
         avals = [v.aval for v in eqn.outvars]
-
-        def flat(outs):
-            return tuple(vector(e, self.lanes, a.dtype) for o, a in zip(outs, avals) for e in np.asarray(o).reshape(-1))
-
-        def unflat(vecs):
-            out, k = [], 0
-            for a in avals:
-                arr = np.empty(a.shape, object)
-                for idx in np.ndindex(a.shape):
-                    arr[idx] = vecs[k]
-                    k += 1
-                out.append(arr)
-            return out
-
-        take = vector(index, self.lanes, np.asarray(index).dtype if is_const(index) else index.dtype) != 0
+        dtypes, shapes = [a.dtype for a in avals], [a.shape for a in avals]
+        flat = lambda outs: tuple(flatten(outs, dtypes, self.lanes))
+        take = index != 0
         f_out = flat(self._closed(branches[0], ops))
         any_take = jnp.max(take.astype(jnp.int32)) > 0  # a reduction every backend has
         t_out = jax.lax.cond(any_take, lambda: flat(self._closed(branches[1], ops)), lambda: f_out)
-        return unflat([jax.lax.select_n(take, f, t) for f, t in zip(f_out, t_out)])
+        return unflatten([jax.lax.select_n(take, f, t) for f, t in zip(f_out, t_out)], shapes)
 
     def _closed(self, closed, ins):
         if isinstance(closed, jcore.ClosedJaxpr):
@@ -527,6 +515,23 @@ def run(closed: jcore.ClosedJaxpr, args: Sequence[np.ndarray], lanes: int,
     input's one-case shape, elements (lanes,) vectors or constants): the outputs as lane arrays.
     ``poly_math``: float32 sin / cos / tanh as the branch-free :data:`POLY` (the GPU kernel's choice)."""
     return _Interp(lanes, poly_math).eval(closed.jaxpr, [const_array(c) for c in closed.consts], list(args))
+
+
+def flatten(arrays, dtypes, lanes: int) -> list:
+    """Every element of the lane ``arrays`` as a (lanes,) vector of its array's dtype, in order."""
+    return [vector(e, lanes, dt) for a, dt in zip(arrays, dtypes) for e in np.asarray(a).reshape(-1)]
+
+
+def unflatten(vecs, shapes) -> list[np.ndarray]:
+    """Lane arrays of ``shapes`` from their elements in order (:func:`flatten`'s inverse)."""
+    out, k = [], 0
+    for shape in shapes:
+        a = np.empty(shape, object)
+        for idx in np.ndindex(shape):
+            a[idx] = vecs[k]
+            k += 1
+        out.append(a)
+    return out
 
 
 def from_batch(x: jax.Array) -> np.ndarray:

@@ -33,6 +33,20 @@ PER_CASE = ("stop_step", "orbit_", "reset_", "push_", "delay_start", "init_")
 modes, stop steps, early-acceptance references, initial states. The fused kernel keeps them as data."""
 
 
+def leaf_names(p) -> list[str]:
+    """The parameter leaves' names, in leaf order (``f_max``, ``push_force``, ...)."""
+    return [jax.tree_util.keystr(k).lstrip(".") for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+
+
+def walker_leaves(p) -> dict[int, np.ndarray]:
+    """The host batch ``p``'s leaves that are not per-case ones (:data:`PER_CASE`) and hold one value in every
+    case, with that value: the walker's own parameters."""
+    from mjx_walker.engine.kernel import uniform_leaves
+
+    names = leaf_names(p)
+    return {i: v for i, v in uniform_leaves(p).items() if not names[i].startswith(PER_CASE)}
+
+
 def walker_constants(w: walker.Walker, p) -> dict[int, np.ndarray]:
     """What the fused kernel compiles in as constants for the host batch ``p``: every parameter leaf that is
     not a per-case one (:data:`PER_CASE`) and holds the same value in every case (the walker's own
@@ -41,12 +55,7 @@ def walker_constants(w: walker.Walker, p) -> dict[int, np.ndarray]:
     Why: the kernel carries each parameter in a register through its step loop; the walker's 265 spill,
     and folded on the host (x * 1, x * 0, constant arithmetic) they cost no instruction at all. Per-case
     values stay data, so a sweep's cases never make a kernel each."""
-    if w.backend != "pallas":
-        return {}
-    from mjx_walker.engine.kernel import uniform_leaves
-
-    names = [jax.tree_util.keystr(k).lstrip(".") for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
-    return {i: v for i, v in uniform_leaves(p).items() if not names[i].startswith(PER_CASE)}
+    return walker_leaves(p) if w.backend == "pallas" else {}
 
 
 def _digest(constants: dict) -> str:
@@ -146,13 +155,15 @@ class Programs:
                 self.chunk = chunk_program(self.w, chunk_steps, recorder, lags, unroll, self.constants)
                 self.jitted = jax.jit(self.chunk)
             return
+        if not self.constants:
+            return
+        from mjx_walker.engine.kernel import holds
+
         leaves = jax.tree_util.tree_leaves(p)
-        names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
         for i, v in self.constants.items():
-            x = np.asarray(leaves[i])
-            if not np.array_equal(x, np.broadcast_to(v, x.shape), equal_nan=x.dtype.kind == "f"):
-                raise ValueError(f"parameters{names[i]}: these programs compiled it in as a constant of the fused "
-                                 "kernel, and this batch holds other values; make new programs for it")
+            if not holds(leaves[i], v):
+                raise ValueError(f"parameters.{leaf_names(p)[i]}: these programs compiled it in as a constant of the "
+                                 "fused kernel, and this batch holds other values; make new programs for it")
 
     def _note(self, what: str, n: int, t0: float) -> None:
         t1 = time.perf_counter()

@@ -110,6 +110,7 @@ def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None) -
     first generation (so every generation simulates the same: the whole population in every counted mode),
     with the walker ``overrides`` (``--set``) added to the spec's own; the first generation's wall includes the
     compile, the later ones' are the generation time."""
+    import csv
     import dataclasses
 
     from mjx_walker.experiments import calibrate
@@ -122,8 +123,6 @@ def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None) -
     calib = dataclasses.replace(calib, spec=spec)
     with tempfile.TemporaryDirectory(prefix="bench-calibrate-") as d:
         calibrate.calibrate([calib], d, log=log or (lambda m: None))
-        import csv
-
         with open(Path(d) / "history.csv") as fh:
             hist = list(csv.DictReader(fh))
     walls = [float(r["wall_s"]) for r in hist]
