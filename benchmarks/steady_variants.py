@@ -22,6 +22,10 @@ from mjx_walker.experiments import sweep
 from mjx_walker.model import walker
 
 
+def _hc_sample(w, p, s):
+    return dict(step=s.step, n_hc=s.n_hc[0], last_hc=s.last_hc[0], outcome=s.outcome)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sweep", default="fig5")
@@ -34,8 +38,10 @@ def main(argv=None) -> int:
     w = walker.make_walker(sw.variants[0])
     spec = sw.spec.steady
     p, s = steady.start(w, sw.variants, sw.spec.modes, spec)
-    kw = steady._setup(w, spec, sweep.orbit_lag_steps(sw))
-    chunk, rec, lags = kw["chunk_steps"], kw["recorder"], kw["snapshot"]
+    total = steady._steps(spec, w.dt)[1]
+    chunk = engine.chunking(total, int(round(1.0 / w.dt)), 5)[0]  # 1 s chunks, a record every 5 steps
+    rec = engine.Recorder(5, _hc_sample)
+    lags = steady.lags(sweep.orbit_lag_steps(sw))
     everies = a.every if a.every is not None else sorted({rec.every, chunk // 10, chunk})
     variants = [("plain step", None, ())]
     variants += [(f"recorder every {e}", engine.Recorder(e, rec.fn), ()) for e in everies if chunk % e == 0]

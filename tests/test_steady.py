@@ -1,5 +1,6 @@
 """Steady states (:mod:`mjx_walker.engine.steady`): the program compiled ahead is the one the steady
-states use, and a steady state that did not converge says why."""
+states use, the states kept and the strides timed from chunk ends are those a recorded walk with
+per-step snapshots gives, and a steady state that did not converge says why."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import jax
 import numpy as np
 import pytest
 
+from mjx_walker import engine
+from mjx_walker.analysis import gait
 from mjx_walker.engine import steady
 from mjx_walker.experiments import sweep
 from mjx_walker.model import walker
@@ -74,3 +77,56 @@ def test_a_steady_state_not_converged_says_why(smoke_sw, whole):
     why = steady.why_not_converged(dataclasses.replace(whole, converged=np.array([True, False]),
                                                        change_pct=np.array([0.1, 2.5])), spec)
     assert why[0] is None and f"differ by 2.50 % > {spec.tolerance_pct:g} %" in why[1]
+    why = steady.why_not_converged(dataclasses.replace(whole, converged=no, untimed=np.array([False, True]),
+                                                       change_pct=np.array([np.nan, np.nan])), spec)
+    assert "lengthen steady.after_switch_s" in why[0] and "could not be timed" in why[1]
+
+
+def _hc_sample(w, p, s):
+    return dict(n_hc=s.n_hc[0], last_hc=s.last_hc[0])
+
+
+def test_kept_states_and_strides_equal_a_recorded_walk_with_snapshots(smoke_sw, whole):
+    """The oracle: the same batch walked once with a recorder every step (every right heel contact's
+    step) and the four snapshots taken inside the step loop (engine.chunk.case_step), as the steady
+    states were once computed. The chunk-end states time the same strides, and the states walked again
+    to their steps are those snapshots."""
+    w = walker.make_walker(smoke_sw.variants[0])
+    spec, lag = smoke_sw.spec.steady, sweep.orbit_lag_steps(smoke_sw)
+    p, s = steady.start(w, smoke_sw.variants, smoke_sw.spec.modes, spec)
+    settle, total = steady._steps(spec, w.dt)
+    chunk = engine.chunking(total, 1000)[0]
+    ref = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=engine.Recorder(1, _hc_sample),
+                         snapshot=steady.lags(lag))
+    assert lag > 0 and steady.CHUNK_S / w.dt < chunk  # the references' own lags; other chunks than the oracle's
+    for got, want in zip((whole.state, *whole.orbit_state), ref.snapshot):
+        for x, y in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+        assert (np.asarray(got.step) > settle).all()  # taken after the switch
+    for i in range(len(whole.converged)):
+        hc = gait.event_steps(ref.records["n_hc"][i], ref.records["last_hc"][i])
+        T = np.diff(hc[hc >= settle]) * w.dt
+        assert T.size >= spec.strides
+        np.testing.assert_array_equal(whole.strides_s[i, :T.size], T)
+        assert np.isnan(whole.strides_s[i, T.size:]).all()
+    assert not whole.untimed.any()
+
+
+def test_heel_contacts_from_chunk_ends_are_complete_or_flagged():
+    """Each kept state holds its latest TALLY_RECENT right heel contacts: every contact is recovered when no
+    chunk holds more, and a walk whose chunk held more is flagged, never given a wrong stride."""
+    from mjx_walker.model.state import NO_STEP, TALLY_RECENT
+
+    def state(recent, n):
+        r = np.full((1, TALLY_RECENT), NO_STEP, np.int32)
+        r[0, TALLY_RECENT - len(recent):] = recent
+        tally = type("T", (), {"hc_recent": r})
+        return type("S", (), {"tally": tally, "n_hc": np.array([[n, 0]])})
+
+    hcs, timed = steady.heel_contacts([state([], 0), state([100, 1100], 2), state([100, 1100, 2100, 3100], 4)])
+    assert timed.tolist() == [True] and hcs[0].tolist() == [100, 1100, 2100, 3100]
+    many = list(range(10, 10 + 10 * (TALLY_RECENT + 1), 10))  # TALLY_RECENT + 1 contacts in one chunk
+    hcs, timed = steady.heel_contacts([state([], 0), state(many[-TALLY_RECENT:], len(many))])
+    assert timed.tolist() == [False]
+    strides, cycle, change = steady._strides(hcs, timed, 0, 0.001, 2)
+    assert np.isnan(strides).all() and np.isnan(cycle).all() and np.isnan(change).all()

@@ -526,35 +526,29 @@ def _raise_backend(w, *args, **kwargs):  # stands in for the steady states' firs
 
 
 @pytest.mark.parametrize("precompile", [True, False])
-def test_steady_states_walk_on_the_xla_backend_whatever_the_rollouts(monkeypatch, tmp_path, precompile):
-    """With the fused backend, a sweep's steady states are compiled and run on XLA (``walker.steady_walker``:
-    a few cases, where the fused kernel's compile costs far more than it saves), the model shared, while
-    the grid's rollout keeps the fused backend."""
-    cfg = config.load_config(None, {"sim.dynamics": "planar", "sim.backend": "pallas"})
-    w = walker.make_walker(cfg)
-    ws = walker.steady_walker(w)
-    assert (w.backend, ws.backend) == ("pallas", "xla") and ws.mj_model is w.mj_model and ws.planar is w.planar
-    xla = walker.make_walker(config.load_config(None, {"sim.dynamics": "planar"}))
-    assert walker.steady_walker(xla) is xla
+def test_steady_states_walk_on_the_rollouts_backend(monkeypatch, tmp_path, precompile):
+    """With the fused backend, a sweep's steady states walk on it too: a plain chunk program of their
+    own (engine.steady.CHUNK_S, no recorder and no snapshots, which made the fused kernel slow to
+    compile), made before the grid's rollout is."""
     made = []
     init = engine.Programs.__init__
 
     def programs(self, w, *args, **kwargs):
-        made.append(w.backend)
+        made.append((w.backend, args[:1]))
         init(self, w, *args, **kwargs)
 
     monkeypatch.setattr(engine.Programs, "__init__", programs)
     monkeypatch.setattr(sweep.steady_mod, "compile_ahead" if precompile else "run", _raise_backend)
     sw = sweep.load(SMOKE, ["sim.dynamics=planar", "sim.backend=pallas", f"engine.precompile={str(precompile).lower()}"])
-    with pytest.raises(_Backend, match="^xla$"):
+    with pytest.raises(_Backend, match="^pallas$"):
         sweep.run(sw, tmp_path / "run", progress_bar=False)
-    assert made == ["pallas"]  # the rollout's programs, made before the steady states
+    assert [b for b, _ in made] == ["pallas"]  # the rollout's programs, made before the steady states
 
 
-def test_a_responses_steady_state_walks_on_the_xla_backend(monkeypatch, tmp_path):
+def test_a_responses_steady_state_walks_on_its_walkers_backend(monkeypatch, tmp_path):
     from mjx_walker.experiments import response
 
     monkeypatch.setattr(response.steady_mod, "run", _raise_backend)
-    with pytest.raises(_Backend, match="^xla$"):
+    with pytest.raises(_Backend, match="^pallas$"):
         response.run("default", tmp_path / "r", overrides={"sim.dynamics": "planar", "sim.backend": "pallas"},
                      progress_bar=False)

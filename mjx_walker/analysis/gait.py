@@ -75,11 +75,10 @@ def resample_cycles(rec: dict, values: np.ndarray, bounds: list[tuple[int, int]]
     """Resample ``values`` (samples, ...) onto n points of each cycle [a, b] (steps). -> (cycles, n, ...)."""
     steps = rec["step"].astype(float)
     flat = values.reshape(values.shape[0], -1)
-    out = []
-    for a, b in bounds:
-        s = a + (b - a) * np.linspace(0.0, 1.0, n)
-        out.append(np.stack([np.interp(s, steps, flat[:, k]) for k in range(flat.shape[1])], -1))
-    return np.asarray(out).reshape((len(bounds), n) + values.shape[1:])
+    ab = np.asarray(bounds, float).reshape(-1, 2)
+    s = (ab[:, :1] + (ab[:, 1:] - ab[:, :1]) * np.linspace(0.0, 1.0, n)).ravel()  # every cycle's points at once
+    out = np.stack([np.interp(s, steps, flat[:, k]) for k in range(flat.shape[1])], -1)
+    return out.reshape((len(bounds), n) + values.shape[1:])
 
 
 def leg_angles(w: Walker, rec: dict) -> np.ndarray:
@@ -244,8 +243,6 @@ def gait_metrics(cfg: WalkerConfig, w: Walker, rec: dict, reset: str, start_step
     angles = leg_angles(w, rec)
     phase_meas, ang_meas = reference.winter_stride(cfg.reference.hip_source)
     pct_meas = phase_meas / (2 * np.pi)
-    rc = reference.reference_curves(cfg.reference)
-    th_star, _ = reference.desired_angles(rc.coef, rc.offset, rc.scale, rc.shift_rad, rec["phi"])
 
     keep = lambda a: a[a >= start_step]
     # Touchdowns count from start_step; earlier lift-offs still tell how long the foot was in the air.
@@ -287,7 +284,9 @@ def gait_metrics(cfg: WalkerConfig, w: Walker, rec: dict, reset: str, start_step
     meas = np.stack([np.interp(pct, pct_meas, ang_meas[:, j]) for j in range(3)], -1)
     m["rms_deg"] = {j: float(np.rad2deg(_rms(mean_cycle[:, i], meas[:, i]))) for i, j in enumerate(("hip", "knee", "ankle"))}
     sel = (rec["step"] >= a0) & (rec["step"] <= b1)
-    m["tracking_rms_deg"] = {j: float(np.rad2deg(_rms(angles[sel, 0, i], th_star[sel, 0, i])))
+    rc = reference.reference_curves(cfg.reference)  # eq. 5's reference, on the steady window's samples only
+    th_star, _ = reference.desired_angles(rc.coef, rc.offset, rc.scale, rc.shift_rad, rec["phi"][sel, :1])
+    m["tracking_rms_deg"] = {j: float(np.rad2deg(_rms(angles[sel, 0, i], th_star[:, 0, i])))
                              for i, j in enumerate(("hip", "knee", "ankle"))}
     if w.fixed_trunk:
         m.update(duty_factor=nan, speed_m_s=nan, stride_m=nan, touchdowns_per_stride=nan,

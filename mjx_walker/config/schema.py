@@ -23,9 +23,11 @@ from __future__ import annotations
 
 import dataclasses
 import decimal
+import functools
 import difflib
 import math
 import tomllib
+import types
 import typing
 from pathlib import Path
 from typing import Any, Mapping
@@ -140,20 +142,20 @@ def range_text(meta: Mapping[str, Any]) -> str:
 
 
 def check_number(path: str, value: Any, meta: Mapping[str, Any]) -> float:
-    rng = range_text(meta)
+    # (the range text is formatted only for a message: a calibration generation checks 65,536 numbers)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{path} = {_show(value)}: must be a number in {rng}")
+        raise ConfigError(f"{path} = {_show(value)}: must be a number in {range_text(meta)}")
     if isinstance(value, int):  # int-float comparison is exact: float() of a 400-digit integer overflows
         if not meta["lo"] <= value <= meta["hi"]:
-            raise ConfigError(f"{path} = {_show(value)}: allowed range is {rng}")
+            raise ConfigError(f"{path} = {_show(value)}: allowed range is {range_text(meta)}")
         value = float(value)
     if not math.isfinite(value):
-        raise ConfigError(f"{path} = {value!r}: must be a finite number in {rng}")
+        raise ConfigError(f"{path} = {value!r}: must be a finite number in {range_text(meta)}")
     lo, hi = meta["lo"], meta["hi"]
     bad_lo = value <= lo if meta.get("lo_open") else value < lo
     bad_hi = value >= hi if meta.get("hi_open") else value > hi
     if bad_lo or bad_hi:
-        raise ConfigError(f"{path} = {value!r}: allowed range is {rng}")
+        raise ConfigError(f"{path} = {value!r}: allowed range is {range_text(meta)}")
     return float(value)
 
 
@@ -264,8 +266,17 @@ def _check_list(path: str, value: Any, meta: Mapping[str, Any], what: str) -> li
     return list(value)
 
 
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+@functools.lru_cache(maxsize=None)
+def fields_of(cls: type) -> Mapping[str, dataclasses.Field]:
+    """A dataclass's fields by name, once per class."""
+    return types.MappingProxyType({f.name: f for f in dataclasses.fields(cls)})
+
+
+@functools.lru_cache(maxsize=None)
+def hints(cls: type) -> Mapping[str, Any]:
+    """``typing.get_type_hints(cls)``, once per class (it re-evaluates every annotation on each call, which
+    was most of a calibration generation's host time: 512 candidates' configs built and overridden)."""
+    return types.MappingProxyType(typing.get_type_hints(cls))
 
 
 def build(cls: type, data: Any, path: str = "") -> Any:
@@ -273,8 +284,8 @@ def build(cls: type, data: Any, path: str = "") -> Any:
     where = f"[{path}]" if path else "the file"
     if not isinstance(data, Mapping):
         raise ConfigError(f"{where} must be a table, got {_show(data)}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    hints = _hints(cls)
+    fields = fields_of(cls)
+    hints_ = hints(cls)
     for key in data:
         if key not in fields:
             full = f"{path}.{key}" if path else str(key)
@@ -286,21 +297,21 @@ def build(cls: type, data: Any, path: str = "") -> Any:
         if name not in data:
             if f.default is not _MISSING or f.default_factory is not _MISSING:  # type: ignore[misc]
                 if kind == "table" and f.default_factory is not _MISSING:  # type: ignore[misc]
-                    kwargs[name] = build(hints[name], {}, full)  # defaults of the sub-table, validated
+                    kwargs[name] = build(hints_[name], {}, full)  # defaults of the sub-table, validated
                 continue
             raise ConfigError(f"missing key '{full}'")
         value = data[name]
         if kind == "table":
-            kwargs[name] = build(hints[name], value, full)
+            kwargs[name] = build(hints_[name], value, full)
         elif kind == "tables":
             if not isinstance(value, (list, tuple)) or not all(isinstance(v, Mapping) for v in value):
                 raise ConfigError(f"{full} must be an array of tables ([[{full}]]), got {_show(value)}")
             if len(value) > f.metadata["max_len"]:
                 raise ConfigError(f"{full}: at most {f.metadata['max_len']} entries, got {len(value)}")
-            elem = typing.get_args(hints[name])[0]
+            elem = typing.get_args(hints_[name])[0]
             kwargs[name] = tuple(build(elem, v, f"{full}[{i}]") for i, v in enumerate(value))
         else:
-            kwargs[name] = check_value(full, value, f.metadata, hints.get(name))
+            kwargs[name] = check_value(full, value, f.metadata, hints_.get(name))
     obj = cls(**kwargs)
     check = getattr(obj, "validate", None)
     if callable(check):

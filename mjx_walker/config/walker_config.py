@@ -443,7 +443,7 @@ def set_dotted(data: dict, key: str, value: Any) -> None:
     cls: Any = WalkerConfig
     node = data
     for i, p in enumerate(parts):
-        fields = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else {}
+        fields = schema.fields_of(cls) if dataclasses.is_dataclass(cls) else {}
         if p not in fields:
             where = ".".join(parts[:i + 1])
             raise ConfigError(f"unknown key '{where}'{schema.did_you_mean(p, fields)}" +
@@ -453,7 +453,7 @@ def set_dotted(data: dict, key: str, value: Any) -> None:
         if f.metadata.get("kind") == "table":
             if last:
                 raise ConfigError(f"override '{key}': [{key}] is a table; give a key inside it")
-            cls = typing.get_type_hints(cls)[p]
+            cls = schema.hints(cls)[p]
             if not isinstance(node, dict):
                 raise ConfigError(f"override '{key}': [{'.'.join(parts[:i])}] is not a table in the file")
             node = node.setdefault(p, {})
@@ -480,12 +480,12 @@ def field_spec(key: str) -> Mapping[str, Any]:
     cls: Any = WalkerConfig
     parts = key.split(".")
     for i, p in enumerate(parts):
-        fields = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else {}
+        fields = schema.fields_of(cls) if dataclasses.is_dataclass(cls) else {}
         if p not in fields:
             raise ConfigError(f"unknown key '{'.'.join(parts[:i + 1])}'{schema.did_you_mean(p, fields)}")
         f = fields[p]
         if f.metadata.get("kind") == "table":
-            cls = typing.get_type_hints(cls)[p]
+            cls = schema.hints(cls)[p]
         elif i == len(parts) - 1:
             return f.metadata
         else:

@@ -31,6 +31,7 @@ batched LAPACK kernels block the XLA intra-op thread pool they run on and deadlo
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import signal
 import time
@@ -59,13 +60,15 @@ class RolloutResult:
         contact (or None); records: dict of arrays (case, sample, ...) or None; info: timings and counts
         (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``compactions``, ``steps_computed`` (case-steps the device
         stepped, padding and frozen cases included), ``steps_decided`` (case-steps the cases needed),
-        ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``).
+        ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``); chunk_states: with
+        ``chunk_states=True``, the state after each chunk (a list of states, case axis first), else None.
     """
 
     state: Any
     snapshot: Any
     records: dict | None
     info: dict
+    chunk_states: list | None = None
 
 
 def _ended(host_p: WalkerParams, cur_idx: np.ndarray, bs: State) -> tuple[np.ndarray, np.ndarray]:
@@ -94,6 +97,17 @@ class _HostBatch:
         self.n_valid = Bp
         self.dev = devices
         self.info = info
+        self.permute = None  # the in-place reorder's program, compiling ahead (a future; see ahead_permute)
+
+    def ahead_permute(self, bp, bs, bsn) -> None:
+        """Compile the in-place reorder's program for this bucket in a thread, beside the first chunks (its
+        first use compiled it on the spot: about 0.8 s of one chunk on an H100 host)."""
+        import concurrent.futures
+
+        order = self.dev.put(np.arange(len(self.cur_idx), dtype=np.int32))
+        pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mjx-walker-permute")
+        self.permute = pool.submit(lambda: _permute.lower(bp, bs, bsn, order).compile())
+        pool.shutdown(wait=False)
 
     def upload(self):
         """The current bucket's ``(p, s, snapshot)`` on the devices."""
@@ -130,7 +144,8 @@ class _HostBatch:
         (the bucket keeps every case, ended ones frozen at its end, so nothing goes back to the host)."""
         t0 = time.perf_counter()
         order = np.concatenate([np.flatnonzero(~ended), np.flatnonzero(ended)])
-        out = self.dev.fix(_permute(bp, bs, bsn, self.dev.put(order.astype(np.int32))))
+        fn = self.permute.result() if self.permute is not None else _permute
+        out = self.dev.fix(fn(bp, bs, bsn, self.dev.put(order.astype(np.int32))))
         jax.block_until_ready(out)
         # only now: an interrupt before this line leaves cur_idx matching the unpermuted bucket it saves
         self.cur_idx = self.cur_idx[order]
@@ -233,7 +248,7 @@ def _new_info(devices: Devices, k0: int, t_wall: float) -> dict:
     return {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
             "devices": [str(d) for d in devices.devices], "blocks": 1, "resumed_at_chunk": k0,
             "transfer_s": 0.0, "chunk_run_s": [], "active_per_chunk": [], "start_t": t_wall, "chunk_end_t": [],
-            "compactions": 0}
+            "compactions": 0, "chunk_phases": []}
 
 
 def _note_chunk(info: dict, run_s: float, n: int, chunk_steps: int) -> None:
@@ -267,7 +282,8 @@ def _progress_info(B, hb: _HostBatch, ended, run, step_now, start_step, need, w,
             "steps_total": int(need[:B].sum()), "dt": w.dt, "chunk": k, "chunks": n_chunks, "batch": n_now}
 
 
-def _finish(hb: _HostBatch, B: int, snapshot, recorder, records: list, info: dict) -> RolloutResult:
+def _finish(hb: _HostBatch, B: int, snapshot, recorder, records: list, info: dict,
+            chunk_states: list | None) -> RolloutResult:
     state = take(hb.s, np.arange(B))
     snap = take(hb.snap, np.arange(B)) if hb.snap is not None else None
     if snap is not None and not isinstance(snapshot, tuple):  # snapshot=True: the one state itself
@@ -276,7 +292,7 @@ def _finish(hb: _HostBatch, B: int, snapshot, recorder, records: list, info: dic
     if records:
         n_rec = B if recorder.cases is None else len(recorder.cases)
         recs = {k_: np.concatenate([np.asarray(r[k_]) for r in records], axis=1)[:n_rec] for k_ in records[0]}
-    return RolloutResult(state=state, snapshot=snap, records=recs, info=info)
+    return RolloutResult(state=state, snapshot=snap, records=recs, info=info, chunk_states=chunk_states)
 
 
 def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_steps: int | None = None,
@@ -285,7 +301,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
             stop_when_done: bool = True, interrupt_after_chunks: int | None = None,
             min_bucket: int | None = None, unroll: int = 1, precompile: bool = False,
-            programs: Programs | None = None) -> RolloutResult:
+            programs: Programs | None = None, chunk_states: bool = False) -> RolloutResult:
     """Advance a batch of cases by up to ``steps`` steps (see module docstring).
 
     Args:
@@ -309,12 +325,14 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         ``info["compile_work_s"]`` the compiles' own sum).
       programs: a :class:`Programs` of this rollout's setup, possibly compiling ahead already (e.g.
         started before the steady states were run); None: a fresh one.
+      chunk_states: keep every case's state after each chunk (``RolloutResult.chunk_states``; a small
+        batch's: the steady states. Not with ``compact`` or a checkpoint).
       interrupt_after_chunks: for tests, raise KeyboardInterrupt after this many chunks.
     Returns:
       :class:`RolloutResult`.
     """
-    if recorder is not None and (compact or checkpoint is not None):
-        raise ValueError("recorded rollouts are neither compacted nor checkpointed")
+    if (recorder is not None or chunk_states) and (compact or checkpoint is not None):
+        raise ValueError("recorded rollouts (a recorder, chunk states) are neither compacted nor checkpointed")
     t_wall = time.perf_counter()
     if chunk_steps is None:
         chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
@@ -340,7 +358,10 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         reach = [sz for sz in pl.sizes if sz <= len(hb.cur_idx)] if compact else [len(hb.cur_idx)]
         programs.ahead(ahead_args(hb.p, hb.s, hb.snap, reach, pl.devices, max_block))
     bp, bs, bsn = hb.upload()
+    if compact and fused:
+        hb.ahead_permute(bp, bs, bsn)
     records = []
+    kept = [] if chunk_states else None  # (no compaction: the bucket's rows are the cases, in order)
     last_ckpt = time.perf_counter()
     try:
         with _SigtermAsInterrupt(ckpt is not None):
@@ -348,10 +369,14 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 t0, c0 = time.perf_counter(), info["compile_s"]
                 bs, bsn, rec = stepper(bp, bs, bsn)
                 bs, bsn = pl.devices.fix(bs), pl.devices.fix(bsn)
+                t_call = time.perf_counter()
                 ended, step_now = _ended(hb.p, hb.cur_idx, bs)  # waits for the chunk
+                t_wait = time.perf_counter()
                 n_now = int(np.shape(bs.step)[0])
                 k += 1
                 _note_chunk(info, time.perf_counter() - t0 - (info["compile_s"] - c0), n_now, chunk_steps)
+                if kept is not None:
+                    kept.append(take(jax.device_get(bs), np.arange(B)))
                 if rec is not None and k * chunk_steps + int(start_step[0]) > recorder.from_step:
                     records.append(jax.device_get(take(rec, np.asarray(recorder.cases))
                                                   if recorder.cases is not None else rec))
@@ -365,6 +390,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 if stop_when_done and n_active == 0:
                     break
                 target = min(sz for sz in pl.sizes if sz >= max(n_active, 1))
+                t_host = time.perf_counter()
                 if compact and fused and _scattered(ended, n_active):
                     bp, bs, bsn = hb.reorder(ended, bp, bs, bsn)
                     info["compactions"] += 1
@@ -377,6 +403,11 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     hb.scatter_back(bs, bsn)
                     hb.save(ckpt, fingerprint, k)
                     last_ckpt = time.perf_counter()
+                # where the chunk's wall time went (s): the call (its launch, or a compile waited for), the
+                # wait for its outcome, the host's bookkeeping and progress, compaction / checkpoint
+                info["chunk_phases"].append(tuple(round(b - a, 4) for a, b in
+                                                  ((t0, t_call), (t_call, t_wait), (t_wait, t_host),
+                                                   (t_host, time.perf_counter()))))
     except KeyboardInterrupt:
         if ckpt is None:
             raise
@@ -394,7 +425,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     info["compile_work_s"] = programs.compile_s  # every program's own compile (overlapped or not)
     info["precompile_misses"] = programs.misses - misses0
     info["steps_decided"] = int(need[:B].sum())
-    return _finish(hb, B, snapshot, recorder, records, info)
+    return _finish(hb, B, snapshot, recorder, records, info, kept)
 
 
 def peak_device_bytes():
@@ -411,8 +442,14 @@ def batch(trees: list) -> Any:
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _init_states(w: walker.Walker, p: WalkerParams) -> State:
+    return jax.vmap(lambda q: walker.init_state(w, q))(p)
+
+
 def init_batch(w: walker.Walker, p: WalkerParams) -> State:
-    """Initial states of a batch of cases (jitted, vmapped ``walker.init_state``)."""
-    return jax.device_get(jax.jit(jax.vmap(lambda q: walker.init_state(w, q)))(p))
+    """Initial states of a batch of cases (vmapped ``walker.init_state``, one program per walker and batch
+    shape: a calibration's generations reuse it rather than tracing and compiling it again)."""
+    return jax.device_get(_init_states(w, p))
 
 

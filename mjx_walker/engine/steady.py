@@ -7,24 +7,36 @@ right-HC-to-HC durations) defines "% of the gait cycle" for the pushes. A steady
 converged when the largest change between consecutive strides among those last ones is at most
 ``tolerance_pct`` of the cycle and the walker is still walking; the stride durations since the switch
 are kept, so anyone can see the cycle stop changing.
+
+How: the walk is one plain rollout (no recorder, no snapshots: the program is a sweep's chunk
+program, on either backend) that keeps every case's state at each chunk end (:data:`CHUNK_S`). Each
+state holds the steps of its latest right heel contacts (``tally.hc_recent``), which time every stride;
+each kept state (the one at the last heel contact, and for early acceptance those around its lag) is
+then walked again from the last chunk end before it, exactly to its step (the same program and
+states: the same numbers).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import jax
 import numpy as np
 
-from mjx_walker.analysis import gait as analysis
 from mjx_walker import engine
 from mjx_walker.model import walker
 from mjx_walker.config.walker_config import ConfigError, WalkerConfig, steps_of
 from mjx_walker.config.schema import flag, integer, number
-from mjx_walker.model.state import Outcome
+from mjx_walker.model.state import NO_STEP, TALLY_RECENT, Outcome
 
 MAX_STRIDES = 200
 """Stride durations kept per steady case (a 200 s run at 1 s per stride)."""
+
+CHUNK_S = 0.25
+"""The steady walk's chunk (s of simulated time). A state keeps its latest :data:`TALLY_RECENT` right
+heel contacts, so the states at the chunk ends time every stride longer than ``CHUNK_S / TALLY_RECENT``
+(shorter ones are reported, never guessed); a kept state is walked again over at most one chunk."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,21 +80,15 @@ class Steady:
     info: dict
     orbit_state: object = None
     orbit_lag: int = 0
+    untimed: np.ndarray | None = None
+    """(n,) bool: some stride was too short to time from the chunk ends (:data:`CHUNK_S`); None: none was
+    (or not known: steady states loaded from a file)."""
 
 
-def _hc_sample(w, p, s):
-    return dict(step=s.step, n_hc=s.n_hc[0], last_hc=s.last_hc[0], outcome=s.outcome)
-
-
-def _steps(spec: SteadySpec, dt: float) -> tuple[int, int, int]:
-    """(settle, total, every): steps walked without reset, steps in all, and the record interval (about
-    5 ms, dividing ``total``)."""
+def _steps(spec: SteadySpec, dt: float) -> tuple[int, int]:
+    """(settle, total): steps walked without reset, and steps in all."""
     settle = steps_of("steady.settle_s", spec.settle_s, dt)
-    total = settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
-    every = max(1, int(round(0.005 / dt)))
-    while total % every:
-        every -= 1
-    return settle, total, every
+    return settle, settle + steps_of("steady.after_switch_s", spec.after_switch_s, dt)
 
 
 def start(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec):
@@ -90,7 +96,7 @@ def start(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], sp
     arrays): parameters with the mode switched on after ``settle_s`` and the end after
     ``after_switch_s`` more, and the initial states (``walker.init_state``). Computed once per sweep:
     :func:`template` takes the states' shapes, :func:`run` starts from it."""
-    settle, total, _ = _steps(spec, w.dt)
+    settle, total = _steps(spec, w.dt)
     plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * w.dt, stop_s=total * w.dt, xp=np)
              for c in cfgs for m in modes]
     if spec.delays_at_switch:
@@ -112,12 +118,15 @@ def template(states, orbit_lag: int = 0) -> Steady:
                   hc_step=np.zeros(n, np.int64), wall_s=0.0, info={}, orbit_state=(s,) * 3, orbit_lag=int(orbit_lag))
 
 
-def _setup(w: walker.Walker, spec: SteadySpec, orbit_lag: int) -> dict:
-    """The steady-state rollout's own arguments: its steps, chunk, recorder and snapshot lags."""
-    _, total, every = _steps(spec, w.dt)
-    chunk = engine.chunking(total, int(round(1.0 / w.dt)), every)[0]
-    return dict(steps=total, chunk_steps=chunk, recorder=engine.Recorder(every, _hc_sample),
-                snapshot=(0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ()))
+def _chunk(dt: float) -> int:
+    """The steady walk's chunk, in steps (:data:`CHUNK_S`)."""
+    return max(1, int(round(CHUNK_S / dt)))
+
+
+def lags(orbit_lag: int) -> tuple[int, ...]:
+    """The kept states' lags (steps after a right heel contact): the contact itself, and for early
+    acceptance the three orbit references around ``orbit_lag``."""
+    return (0,) + ((orbit_lag - 1, orbit_lag, orbit_lag + 1) if orbit_lag else ())
 
 
 def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,
@@ -125,21 +134,33 @@ def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,
     """The steady-state rollout's program for :func:`start`'s ``batch``, compiling in a thread: pass it
     to :func:`run` as ``programs``. It is lowered now, on this thread (a sweep lowers its own programs
     only after it, so that their tracing does not slow the steady states' start)."""
-    kw = _setup(w, spec, orbit_lag)
-    programs = engine.Programs(w, kw["chunk_steps"], kw["recorder"], kw["snapshot"], unroll)
-    engine.compile_ahead(programs, *batch, kw["snapshot"])
+    programs = engine.Programs(w, _chunk(w.dt), unroll=unroll)
+    engine.compile_ahead(programs, *batch)
     return programs
 
 
-def _strides(rec: dict, settle: int, dt: float, n_last: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def heel_contacts(states: list) -> tuple[list[np.ndarray], np.ndarray]:
+    """Per case, the steps of every right heel contact seen by a walk whose states ``states`` (the first
+    one and each chunk end, case axis first) were kept, sorted; and (n,) bool, whether that is all of them
+    (the count ``n_hc`` agrees: no chunk held more than :data:`TALLY_RECENT`)."""
+    recent = np.stack([np.asarray(st.tally.hc_recent) for st in states], 1)  # (n, kept states, TALLY_RECENT)
+    hcs = [np.unique(r[r != NO_STEP]).astype(np.int64) for r in recent.reshape(recent.shape[0], -1)]
+    n_hc = np.asarray(states[-1].n_hc)[:, 0]
+    return hcs, np.array([h.size == c for h, c in zip(hcs, n_hc)])
+
+
+def _strides(hcs: list[np.ndarray], timed: np.ndarray, settle: int, dt: float,
+             n_last: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per case: the stride durations after the switch (``(n, MAX_STRIDES)``, NaN padded), the mean of
-    the last ``n_last`` (the cycle, s) and their largest consecutive change (% of the cycle)."""
-    n = rec["n_hc"].shape[0]
+    the last ``n_last`` (the cycle, s) and their largest consecutive change (% of the cycle); all NaN
+    where not every heel contact was ``timed``."""
+    n = len(hcs)
     strides = np.full((n, MAX_STRIDES), np.nan)
     cycle = np.full(n, np.nan)
     change = np.full(n, np.nan)
-    for i in range(n):
-        hc = analysis.event_steps(rec["n_hc"][i], rec["last_hc"][i])
+    for i, hc in enumerate(hcs):
+        if not timed[i]:
+            continue
         hc = hc[hc >= settle]  # heel contacts after the switch
         T = np.diff(hc) * dt
         strides[i, :min(T.size, MAX_STRIDES)] = T[:MAX_STRIDES]
@@ -150,6 +171,35 @@ def _strides(rec: dict, settle: int, dt: float, n_last: int) -> tuple[np.ndarray
     return strides, cycle, change
 
 
+def _targets(hcs: list[np.ndarray], final_step: np.ndarray, lag: int) -> np.ndarray:
+    """Per case, the step of the state kept ``lag`` steps after a right heel contact: after the latest
+    contact that many steps before the walk's end (a step-k contact's state has step k + 1), or -1 where
+    there is none (the state kept is then the first)."""
+    out = np.full(len(hcs), -1, np.int64)
+    for i, hc in enumerate(hcs):
+        ok = hc[hc + 1 + lag <= final_step[i]]
+        if ok.size:
+            out[i] = ok[-1] + 1 + lag
+    return out
+
+
+def _walk_to(w, p, states: list, target: np.ndarray, chunk: int, unroll: int, programs) -> object:
+    """Each case's state at step ``target`` (-1: its first state): walked from its last kept state at
+    or before that step (at most one chunk), with the same program as the walk."""
+    steps = np.stack([np.asarray(st.step) for st in states], 1).astype(np.int64)  # (n, kept states)
+    first = np.asarray(states[0].step).astype(np.int64)
+    goal = np.where(target < 0, first, target)
+    at = np.array([np.flatnonzero(row <= g)[-1] for row, g in zip(steps, goal)])  # its latest kept state before
+    s0 = jax.tree_util.tree_map(lambda *xs: np.stack(xs, 1)[np.arange(len(at)), at], *states)
+    if np.all(steps[np.arange(len(at)), at] == goal):
+        return s0
+    p2 = p.replace(stop_step=goal.astype(np.asarray(p.stop_step).dtype))
+    res = engine.rollout(w, p2, s0, chunk, chunk_steps=chunk, unroll=unroll, programs=programs)
+    if not np.array_equal(np.asarray(res.state.step), goal):  # an ended case stops earlier: not the state asked
+        raise RuntimeError(f"steady: walked to steps {np.asarray(res.state.step)}, asked {goal}")
+    return res.state
+
+
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
         progress=None, orbit_lag: int = 0, unroll: int = 1, batch=None,
         programs: engine.Programs | None = None) -> Steady:
@@ -157,19 +207,32 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
     :func:`mjx_walker.engine.rollout`), and the states ``orbit_lag`` steps after the latest right heel
     contact. ``batch``: :func:`start`'s, if already computed; ``programs``: :func:`compile_ahead`'s."""
     dt = w.dt
-    settle = _steps(spec, dt)[0]
+    settle, total = _steps(spec, dt)
     p, s = batch if batch is not None else start(w, cfgs, modes, spec)
-    kw = _setup(w, spec, orbit_lag)
-    res = engine.rollout(w, p, s, kw["steps"], chunk_steps=kw["chunk_steps"], recorder=kw["recorder"],
-                         unroll=unroll, snapshot=kw["snapshot"], progress=progress, programs=programs)
+    chunk = _chunk(dt)
+    own = programs is None
+    if own:
+        programs = engine.Programs(w, chunk, unroll=unroll)
+    try:
+        res = engine.rollout(w, p, s, total, chunk_steps=chunk, unroll=unroll, progress=progress,
+                             programs=programs, chunk_states=True)
+        t0 = time.perf_counter()
+        states = [jax.tree_util.tree_map(np.asarray, s)] + res.chunk_states
+        hcs, timed = heel_contacts(states)
+        final = np.asarray(res.state.step).astype(np.int64)
+        # Each kept state is the latest of its lag: if the walk ended between them, the last comes from the
+        # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
+        snap, *orbit = (_walk_to(w, p, states, _targets(hcs, final, lag), chunk, unroll, programs)
+                        for lag in lags(orbit_lag))
+    finally:
+        if own:
+            programs.close(wait=False)
+    info = dict(res.info, kept_states_s=time.perf_counter() - t0)
     outcome = np.asarray(res.state.outcome)
     walking = outcome == Outcome.WALKING
-    snap, *orbit = res.snapshot
     orbit = tuple(orbit) if orbit_lag else (snap,) * 3
-    # Each reference is the latest of its lag: if the run ended between them, the last comes from the
-    # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
     first_ref = np.min([np.asarray(o.step) for o in (snap, *orbit)], axis=0)
-    strides, cycle, change = _strides(res.records, settle, dt, spec.strides)
+    strides, cycle, change = _strides(hcs, timed, settle, dt, spec.strides)
     converged = walking & np.isfinite(change) & (change <= spec.tolerance_pct)
     hc_step = np.asarray(snap.last_hc)[:, 0]
     if np.any(walking & (np.asarray(snap.step) < settle)):
@@ -179,8 +242,8 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
         raise ConfigError(f"steady: no state {orbit_lag * dt:g} s after a right heel contact since the switch in "
                           "some case; lengthen steady.after_switch_s or shorten acceptance.after_contact_s")
     return Steady(state=snap, cycle_s=cycle, change_pct=change, strides_s=strides, converged=converged,
-                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=res.info["wall_s"], info=res.info,
-                  orbit_state=orbit, orbit_lag=int(orbit_lag))
+                  walking=walking, outcome=outcome, hc_step=hc_step, wall_s=res.info["wall_s"] + info["kept_states_s"],
+                  info=info, orbit_state=orbit, orbit_lag=int(orbit_lag), untimed=~timed)
 
 
 def why_not_converged(steady: Steady, spec: SteadySpec) -> list:
@@ -188,11 +251,15 @@ def why_not_converged(steady: Steady, spec: SteadySpec) -> list:
     its walk after the switch held fewer than ``spec.strides`` strides (the walk is too short for its
     cycle), or its last strides still differ by more than ``spec.tolerance_pct``."""
     out = []
-    for conv, walking, change in zip(steady.converged, steady.walking, steady.change_pct):
+    untimed = steady.untimed if steady.untimed is not None else np.zeros(len(steady.converged), bool)
+    for conv, walking, change, bad in zip(steady.converged, steady.walking, steady.change_pct, untimed):
         if conv:
             out.append(None)
         elif not walking:
             out.append("it did not keep walking")
+        elif bad:
+            out.append(f"a stride shorter than {CHUNK_S / TALLY_RECENT:g} s could not be timed (more than "
+                       f"{TALLY_RECENT} right heel contacts within {CHUNK_S:g} s)")
         elif not np.isfinite(change):
             out.append(f"fewer than {spec.strides} strides after the switch: lengthen steady.after_switch_s")
         else:

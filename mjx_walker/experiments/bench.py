@@ -101,6 +101,8 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
            "steady_precompile_misses": int(a.get("steady_precompile_misses", 0)),
            **{k: float(a.get(k, float("nan"))) for k in ("prepare_s", "steady_call_s", "cases_s", "rollout_wall_s")},
            "write_s": wall - float(a.get("wall_s", float("nan"))),  # results, boundaries, the plot
+           "build_s": float(a.get("build_s", float("nan"))),  # the results Dataset, inside write_s
+           "write_phases_s": json.loads(a.get("write_phases_s", "{}")),  # import, save, boundaries, plot
            "xla_flags": os.environ.get("XLA_FLAGS", "")}
     return row
 

@@ -62,7 +62,7 @@ from mjx_walker.model import walker
 from mjx_walker.analysis.gait import jsonable
 from mjx_walker.config.walker_config import RESET_MODES, ConfigError, steps_of
 from mjx_walker.config.schema import choice, flag, integer, mapping, number, numbers, table, tables, text, texts
-from mjx_walker.model.state import Outcome
+from mjx_walker.model.state import Outcome, reset_mode_code
 
 OBJECTIVE_TERMS = ("speed_m_s", "cycle_s", "duty_factor", "rms_hip", "rms_knee", "rms_ankle",
                    "grf_first", "grf_second", "grf_x_peak", "grf_rms_vertical", "touchdowns_r", "touchdowns_l",
@@ -275,7 +275,7 @@ def load_spec(path: str | Path, base_config: str | Path | None = None) -> Calibr
 
 def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
     """The config mapping of one candidate (unit-cube coordinates ``u``)."""
-    d = copy.deepcopy(base)
+    d = _copy_tree(base)
     for k, v in calib.spec.overrides.items():
         config_mod.set_dotted(d, k, v)
     for prm, ui in zip(calib.params, u):
@@ -286,6 +286,16 @@ def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
             else:
                 config_mod.set_dotted(d, k, _scaled(config_mod.get_dotted(d, k), v))
     return d
+
+
+def _copy_tree(x):
+    """A copy of a parsed TOML tree (tables, arrays, scalars): ``copy.deepcopy``'s result at a fraction
+    of its cost (a generation copies the base walker once per candidate)."""
+    if isinstance(x, dict):
+        return {k: _copy_tree(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_copy_tree(v) for v in x]
+    return copy.deepcopy(x) if not isinstance(x, (str, int, float, bool, type(None))) else x
 
 
 def _scaled(value, factor: float):
@@ -333,11 +343,13 @@ class Job:
 
 
 def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, record_interval_s: float,
-                  progress=None) -> tuple[list[dict], dict]:
+                  progress=None, programs: dict | None = None) -> tuple[list[dict], dict]:
     """Run every job in one batched rollout (the engine); per job: survival, outcome, metrics if asked.
 
     ``t_survived`` counts from t = 0 (settling included) up to ``settle + horizon``; for a pushed job
-    ``t_after_push`` counts from the push onset.
+    ``t_after_push`` counts from the push onset. ``programs``: a dict the rollout's
+    :class:`engine.Programs` are kept in between calls, by setup (a search's generations then trace,
+    lower and load their program once); the caller closes them.
     """
     dt = w.dt
     for i, j in enumerate(jobs):
@@ -346,10 +358,13 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
             raise ConfigError(f"job {i}: its config differs from the compiled model in {', '.join(diff)}: cases of one "
                               f"batch must share {body.MODEL_TEXT}")
     every = steps_of("record_interval_s", record_interval_s, dt, allow_zero=False)
-    plist, ends = [], []
+    plist, ends, made = [], [], {}
     for j in jobs:
         total = j.settle_s + j.horizon_s
-        p = walker.params_from_config(j.cfg, reset=j.mode, reset_start_s=j.settle_s, stop_s=total, xp=np)
+        key = (id(j.cfg), j.settle_s, total)  # a candidate's modes differ only in the reset mode's code
+        if key not in made:
+            made[key] = walker.params_from_config(j.cfg, reset=j.mode, reset_start_s=j.settle_s, stop_s=total, xp=np)
+        p = made[key].replace(reset_mode=np.asarray(reset_mode_code(j.mode), np.int32))
         if j.push_N:
             p = p.replace(push_force=np.asarray(j.push_N, p.push_force.dtype),
                           push_trigger=np.int32(steps_of("push after", j.push_after_s, dt)),
@@ -363,8 +378,10 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     total = int(math.ceil(total / every) * every)
     rec_cases = [i for i, j in enumerate(jobs) if j.metrics]
     rec_from = max(0, total - steps_of("record_last_s", record_last_s, dt) - int(round(1.0 / dt)))
-    rec = engine.Recorder(every, engine.lean_sample, from_step=rec_from, cases=rec_cases) if rec_cases else None
-    res = engine.rollout(w, p, s, total, recorder=rec, progress=progress)
+    rec = engine.Recorder(every, engine.lean_sample, from_step=rec_from, cases=tuple(rec_cases)) if rec_cases else None
+    chunk = engine.chunking(total, int(round(1.0 / dt)), every if rec is not None else 1)[0]
+    res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=rec, progress=progress,
+                         programs=_kept_programs(programs, w, p, (chunk, rec, (), 1)))
     outcome = np.asarray(res.state.outcome)
     ostep = np.asarray(res.state.outcome_step).astype(np.int64)
     push_at = np.asarray(res.state.push_at).astype(np.int64)
@@ -385,6 +402,23 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     info = {"cases": len(jobs), "wall_s": res.info["wall_s"], "run_s": res.info["run_s"],
             "sim_s_per_wall_s": res.info["steps_computed"] * dt / max(res.info["wall_s"], 1e-9)}
     return out, info
+
+
+def _kept_programs(kept: dict | None, w: walker.Walker, p, setup: tuple) -> engine.Programs | None:
+    """The programs of ``setup`` kept in ``kept`` (made there if new, or remade if the batch ``p`` lacks the
+    fused kernel's constants they were made with); None without ``kept`` (the rollout makes its own)."""
+    if kept is None:
+        return None
+    prog = kept.get(setup)
+    if prog is not None:
+        try:
+            prog.fix_constants(p)
+        except ValueError:  # another walker's constants: these programs would give it wrong results
+            prog.close(wait=False)
+            prog = None
+    if prog is None:
+        prog = kept[setup] = engine.Programs(w, *setup)
+    return prog
 
 
 def gait_terms(m: dict | None) -> dict[str, float]:
@@ -672,21 +706,31 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
         return st["generation"] < calibs[i].spec.max_generations and not (calibs[i].spec.stop_on_accept
                                                                           and st.get("accepted"))
 
+    kept: dict = {}  # the generations' programs, by setup
+    try:
+        _search(calibs, states, searching, w, first, kept, t_start, progress, log, names, dirs, len(specs))
+    finally:
+        for prog in kept.values():
+            prog.close(wait=False)
+    return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
+
+
+def _search(calibs, states, searching, w, first, kept, t_start, progress, log, names, dirs, n_specs) -> None:
+    """The generations of every live search (:func:`calibrate`), until none is searching."""
     while any(searching(i) for i in range(len(states))):
         live = [i for i in range(len(states)) if searching(i)]
         jobs, owners, asked = _ask(calibs, states, live)
         results, info = evaluate_jobs(w, jobs, first.spec.record_last_s, first.spec.record_interval_s,
-                                      progress=progress)
+                                      progress=progress, programs=kept)
         per = _per_candidate(calibs, owners, results)
         wall = time.perf_counter() - t_start
         for i in live:
             st = states[i]
             _tell(calibs[i], st, asked[i], [per[(i, c_i)] for c_i in range(len(asked[i][0]))], info, wall,
-                  log if len(specs) == 1 else (lambda msg, s=names[i]: log(f"{s}: {msg}")))
+                  log if n_specs == 1 else (lambda msg, s=names[i]: log(f"{s}: {msg}")))
             _write_outputs(dirs[i], st, calibs[i])
             blob = pickle.dumps(st)
             outputs.atomic_write(dirs[i] / "state.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
-    return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
 
 
 def accepted_candidate(spec: CalibSpec, res: dict, last_horizon: bool, modes: tuple[str, ...]) -> bool:

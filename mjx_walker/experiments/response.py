@@ -92,7 +92,7 @@ def run(config: str | None, out_dir, reset: str = "both", magnitude: float | Non
     w = walker.make_walker(cfg)
     spec = steady_spec or steady_mod.SteadySpec()
     bar = progress.Bar("steady", enabled=progress_bar)
-    st = steady_mod.run(walker.steady_walker(w), [cfg], (reset,), spec, progress=bar)
+    st = steady_mod.run(w, [cfg], (reset,), spec, progress=bar)
     bar.close()
     if not st.walking[0]:
         raise ConfigError(f"the walker does not walk steadily with reset = {reset} (it fell before the steady "

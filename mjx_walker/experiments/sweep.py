@@ -546,16 +546,20 @@ def shard_cases(cases: Cases, shard: tuple[int, int]) -> Cases:
                                push_steps=np.asarray(cases.push_steps)[rows], grid_index=g)
 
 
-def _import_quietly(*names: str) -> None:
-    """Import modules ahead of their use, in order; a failure is left to that use to report."""
+def _import_quietly(*names: str, spans: list | None = None) -> None:
+    """Import modules ahead of their use, in order; a failure is left to that use to report. ``spans``
+    gets ``(name, start, end)`` of each (``time.perf_counter`` s)."""
     for name in names:
+        t0 = time.perf_counter()
         try:
             importlib.import_module(name)
         except Exception:  # noqa: BLE001 (the real import, later, raises it)
             pass
+        if spans is not None:
+            spans.append((name, t0, time.perf_counter()))
 
 
-def _timeline(t0: float, steady_info: dict, rollout_info: dict, programs, steady_programs) -> dict:
+def _timeline(t0: float, steady_info: dict, rollout_info: dict, programs, steady_programs, imports=()) -> dict:
     """When each part of a sweep ran, in s after the sweep's start: the steady states' and the rollout's
     start and chunk ends, and every program lowering and compile finished by the rollout's end (what,
     cases, start, end, thread, whose; a bucket compaction never reached may still be compiling). For
@@ -563,12 +567,14 @@ def _timeline(t0: float, steady_info: dict, rollout_info: dict, programs, steady
     rel = lambda t: round(float(t) - t0, 4)
     ev = [(what, n, rel(a), rel(b), th, whose) for whose, pr in (("steady", steady_programs), ("rollout", programs))
           if pr is not None for what, n, a, b, th in pr.events]
-    out = {"programs": sorted(ev, key=lambda e: e[2])}
+    out = {"programs": sorted(ev, key=lambda e: e[2]),
+           "imports": [(name, rel(a), rel(b)) for name, a, b in list(imports)]}  # (those finished by now)
     for name, inf in (("steady", steady_info), ("rollout", rollout_info)):
         if inf.get("start_t") is not None:  # (steady states resumed from a file: none)
             out[f"{name}_start_s"] = rel(inf["start_t"])
             out[f"{name}_chunk_end_s"] = [rel(t) for t in inf.get("chunk_end_t", [])]
             out[f"{name}_batch"] = list(inf.get("batch_sizes", []))
+            out[f"{name}_chunk_phases"] = [list(ph) for ph in inf.get("chunk_phases", [])]
     return out
 
 
@@ -598,16 +604,16 @@ def _finished(out: Path, fp: str, resume: bool, log, name: str = "results.nc"):
     return None
 
 
-def _compile_ahead(sw: Sweep, w, ws, st, programs: engine.Programs, stack: contextlib.ExitStack, shard=None):
-    """``engine.precompile``: the steady states' program (of ``ws``, :func:`walker.steady_walker`) is
+def _compile_ahead(sw: Sweep, w, st, programs: engine.Programs, stack: contextlib.ExitStack, shard=None):
+    """``engine.precompile``: the steady states' program is
     lowered first (unless they were resumed), then the rollout's buckets (of ``w``) on a background
     thread while the steady states run (the rollout's shapes are known before its steady states are).
     Returns the steady states' batch and program."""
     first = steady_programs = None
     if st is None:
-        first = steady_mod.start(ws, sw.variants, sw.spec.modes, sw.spec.steady)
+        first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
         steady_programs = stack.enter_context(steady_mod.compile_ahead(
-            ws, first, sw.spec.steady, orbit_lag_steps(sw), sw.spec.engine.unroll))
+            w, first, sw.spec.steady, orbit_lag_steps(sw), sw.spec.engine.unroll))
     tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
     if shard is not None:
         tmpl = shard_cases(tmpl, shard)
@@ -647,7 +653,9 @@ def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume
     steps = int(cases.onset_steps.max()) + cases.horizon_steps
     # What the results need (xarray: about 0.4 s; the plotting module, matplotlib: about 0.6 s) is
     # imported while the device steps the cases.
-    threading.Thread(target=_import_quietly, args=("xarray", "mjx_walker.io.plots"), daemon=True).start()
+    imports: list = []
+    threading.Thread(target=_import_quietly, args=("xarray", "mjx_walker.io.plots"), kwargs={"spans": imports},
+                     daemon=True).start()
     bar = progress.Bar("sweep", enabled=progress_bar)
     t_run = time.perf_counter()
     try:
@@ -662,12 +670,15 @@ def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume
     info = dict(res.info, **times, sweep_wall_s=time.perf_counter() - t0, rollout_wall_s=time.perf_counter() - t_run,
                 prepare_compile_s=(steady_programs.caller_s if steady_programs is not None else 0.0)
                 + programs.caller_s,
-                timeline=_timeline(t0, st.info, res.info, programs, steady_programs),
+                timeline=_timeline(t0, st.info, res.info, programs, steady_programs, imports),
                 steady_wall_s=st.wall_s, steady_compile_s=st.info.get("compile_s", np.nan),
                 steady_precompile_misses=st.info.get("precompile_misses", 0),
                 peak_bytes=engine.peak_device_bytes(),
                 program_store=_store_counts(programs, steady_programs))
-    return results.build(sw, st, cases, res.state, info, fp)
+    t_build = time.perf_counter()
+    ds = results.build(sw, st, cases, res.state, info, fp)
+    ds.attrs["build_s"] = time.perf_counter() - t_build
+    return ds
 
 
 def _store_counts(*programs) -> dict:
@@ -690,12 +701,11 @@ def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, 
     if ds is not None and ds.attrs.get("fingerprint") != run_fp:
         ds = None
     first = steady_programs = None
-    ws = walker.steady_walker(w)  # one object: the steady states' programs are made for it
     if sw.spec.engine.precompile and ds is None:
-        first, steady_programs = _compile_ahead(sw, w, ws, st, programs, stack, shard)
+        first, steady_programs = _compile_ahead(sw, w, st, programs, stack, shard)
     t_steady = time.perf_counter()
     if st is None:
-        st = _steady_states(sw, ws, first, steady_programs, progress_bar, log)
+        st = _steady_states(sw, w, first, steady_programs, progress_bar, log)
         results.save_steady(out / "steady.npz", st, sw, fp)
     _warn_unconverged(sw, st, log)
     t_cases = time.perf_counter()
@@ -719,18 +729,27 @@ def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, 
     return ds
 
 
-def _write(sw: Sweep, ds, out: Path, name: str) -> None:
+def _write(sw: Sweep, ds, out: Path, name: str) -> dict:
     """A finished run's files: its results (``name``), and for a whole sweep's ``results.nc`` the derived
-    files; the intermediate files go."""
-    from mjx_walker.io import plots, results
+    files; the intermediate files go. Returns what each took (s: ``import``, ``save``, ``boundaries``,
+    ``plot``)."""
+    t0 = time.perf_counter()
+    from mjx_walker.io import plots, results  # (imported ahead in a thread: this waits for it)
 
+    t1 = time.perf_counter()
     results.save(ds, out / name)
+    t2 = time.perf_counter()
     (out / "grid.nc").unlink(missing_ok=True)
     if sw.spec.method == "bisect":
         boundary.remove_rounds(out, sw.spec.bisect.rounds)
+    t3 = t4 = time.perf_counter()
     if name == "results.nc":
-        plots.write_derived(ds, out)
+        rows = results.write_boundaries(ds, out / "boundaries.csv")
+        t3 = time.perf_counter()
+        plots.fig5(ds, out / "fig5.png", rows)
+        t4 = time.perf_counter()
     (out / "checkpoint.npz").unlink(missing_ok=True)
+    return {"import": t1 - t0, "save": t2 - t1, "boundaries": t3 - t2, "plot": t4 - t3}
 
 
 def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,
@@ -770,5 +789,6 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         programs = stack.enter_context(engine.Programs(w, chunk, unroll=eng.unroll))
         ds = _cases_and_results(sw, w, st, chunk, out, (fp, run_fp), resume, progress_bar, log,
                                 interrupt_after_chunks, programs, stack, t0, shard)
-        _write(sw, ds, out, name)
+        phases = _write(sw, ds, out, name)
+        ds.attrs["write_phases_s"] = json.dumps({k: round(v, 4) for k, v in phases.items()})  # (in memory only)
         return ds

@@ -97,17 +97,6 @@ def make_walker(cfg: WalkerConfig, fixed_trunk: bool = False) -> Walker:
                   planar=planar.tree(mj) if cfg.sim.dynamics == "planar" else None, backend=backend_of(cfg))
 
 
-def steady_walker(w: Walker) -> Walker:
-    """The walker that walks a sweep's or a response's steady states: ``w`` on the XLA backend.
-
-    The steady states are one small batch (a case per walker and mode), where the fused kernel's
-    per-step gain is small and its cost is not: with its recorder and per-step snapshots the
-    steady-state kernel took about 2 minutes to compile on an H100 host and about 5 s to lower, against
-    about 7 s of compile and under 1 s of lowering for XLA's (docs/performance.md). The model is shared;
-    only the chunk backend differs, so the steady states are the same equations to rounding."""
-    return w if w.backend == "xla" else dataclasses.replace(w, backend="xla")
-
-
 def backend_of(cfg: WalkerConfig) -> str:
     """The chunk backend that ``sim.backend`` names here: 'auto' is 'pallas' on a GPU, 'xla' elsewhere."""
     if cfg.sim.backend == "auto":
