@@ -150,6 +150,24 @@ def test_fused_bucket_is_reordered_only_where_running_cases_touch_twice_the_bloc
     assert not _scattered(np.ones(384, bool), 0)
 
 
+def test_initial_states_through_the_program_store_are_the_traced_ones(dw, default_cfg, tmp_path):
+    """The initial states' program kept in the program store gives the states of the program traced in this
+    process, bit for bit, when written and when read back by a later run (no trace)."""
+    from mjx_walker.engine import loop
+
+    p = _pushed_batch(default_cfg, [0.0, 40.0], stop_s=0.3)
+    plain = engine.init_batch(dw, p, store_root=None)
+    loop._stored_init.cache_clear()
+    made = engine.init_batch(dw, p, store_root=tmp_path)
+    loop._stored_init.cache_clear()  # a later run: read from the file
+    again = engine.init_batch(dw, p, store_root=tmp_path)
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 1
+    for got in (made, again):
+        assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(plain)
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(plain)):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_stored_programs_are_read_back_and_compute_the_same(dw, default_cfg, tmp_path):
     """A program exported to the store by one run is read back by the next (no tracing, no lowering of the
     chunk) and computes the same arrays, records and snapshots included, as the program lowered plainly;

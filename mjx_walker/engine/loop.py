@@ -447,9 +447,31 @@ def _init_states(w: walker.Walker, p: WalkerParams) -> State:
     return jax.vmap(lambda q: walker.init_state(w, q))(p)
 
 
-def init_batch(w: walker.Walker, p: WalkerParams) -> State:
-    """Initial states of a batch of cases (vmapped ``walker.init_state``, one program per walker and batch
-    shape: a calibration's generations reuse it rather than tracing and compiling it again)."""
-    return jax.device_get(_init_states(w, p))
+def init_batch(w: walker.Walker, p: WalkerParams, store_root: "str | Path | None" = "default") -> State:
+    """Initial states of a batch of cases (vmapped ``walker.init_state``; one program per walker and batch
+    shape). Where the program store is on (``engine.program_store``; ``store_root``: its folder, "default":
+    under the compile cache, None: none), the program is kept there like a chunk's, so a later run neither
+    traces nor lowers it (tracing the walker's kinematics for it took about 0.5 s of every sweep's start)."""
+    from mjx_walker.engine import program_store
+    from mjx_walker.engine.programs import _signature
+
+    root = program_store.default_root() if store_root == "default" else store_root
+    if root is None or jax.process_count() > 1:
+        return jax.device_get(_init_states(w, p))
+    return jax.device_get(_stored_init(w, _signature((p,)), str(root))(p))
+
+
+@functools.lru_cache(maxsize=64)
+def _stored_init(w: walker.Walker, signature: tuple, root: str):
+    """The compiled initial-states program of ``w`` for batches of this signature, through the program
+    store under ``root`` (read once per process; a calibration's generations reuse it)."""
+    from mjx_walker.engine import program_store
+    from mjx_walker.model.state import structure
+
+    store = program_store.Store(root)
+    key = store.key(w, ("init", None, (), 1), signature)
+    leaves = [jax.ShapeDtypeStruct(shape, dtype) for shape, dtype, _, _ in signature[1]]
+    (p_abstract,) = jax.tree_util.tree_unflatten(signature[0], leaves)
+    return store.lower(lambda q: _init_states(w, q), (p_abstract,), structure(), key).compile()
 
 

@@ -645,17 +645,12 @@ def _warn_unconverged(sw: Sweep, st: steady_mod.Steady, log) -> None:
 
 
 def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume: bool, progress_bar: bool,
-          interrupt_after_chunks, programs: engine.Programs, steady_programs, times: dict):
+          interrupt_after_chunks, programs: engine.Programs, steady_programs, times: dict, imports=()):
     """The grid's cases in one batched rollout (checkpointed), as a results Dataset."""
     from mjx_walker.io import results
 
     eng = sw.spec.engine
     steps = int(cases.onset_steps.max()) + cases.horizon_steps
-    # What the results need (xarray: about 0.4 s; the plotting module, matplotlib: about 0.6 s) is
-    # imported while the device steps the cases.
-    imports: list = []
-    threading.Thread(target=_import_quietly, args=("xarray", "mjx_walker.io.plots"), kwargs={"spans": imports},
-                     daemon=True).start()
     bar = progress.Bar("sweep", enabled=progress_bar)
     t_run = time.perf_counter()
     try:
@@ -689,7 +684,7 @@ def _store_counts(*programs) -> dict:
 
 def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, str], resume: bool,
                        progress_bar: bool, log, interrupt_after_chunks, programs: engine.Programs,
-                       stack: contextlib.ExitStack, t0: float, shard):
+                       stack: contextlib.ExitStack, t0: float, shard, imports=()):
     """Steady states (resumed or walked), the cases (a shard's share of them) and their results: the
     grid's, refined by the bisection rounds for ``method = "bisect"``. ``fps``: the sweep's fingerprint
     (its steady states) and the run's (a shard's own: its checkpoint and results)."""
@@ -718,7 +713,7 @@ def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, 
         f"{len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
     if ds is None:
         ds = _grid(sw, w, st, cases, chunk, out, run_fp, resume, progress_bar, interrupt_after_chunks, programs,
-                   steady_programs, times)
+                   steady_programs, times, imports)
         if sw.spec.method == "bisect":
             results.save(ds, grid_file)
     if sw.spec.method == "bisect":
@@ -763,7 +758,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     a different sweep and ``resume`` is not set (or the shard is not one of this sweep's), and
     :class:`mjx_walker.engine.RolloutInterrupted` after saving progress when interrupted.
     """
-    from mjx_walker.io import plots, results
+    from mjx_walker.io import results
 
     log = log or (lambda msg: None)
     fp = fingerprint(sw)
@@ -775,11 +770,18 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     ds = _finished(out, run_fp, resume, log, name)
     if ds is not None:
         if shard is None:
+            from mjx_walker.io import plots
+
             plots.write_derived(ds, out)
         return ds
     (out / "sweep.toml").write_text(sw.source)
     (out / "fingerprint").write_text(run_fp + "\n")
     t0 = time.perf_counter()
+    # What writing the results needs (xarray with pandas, matplotlib) is imported from the start, in a thread:
+    # a second or more of the host's time, now mostly where the main thread waits on programs and the device.
+    imports: list = []
+    threading.Thread(target=_import_quietly, args=("xarray", "mjx_walker.io.plots"), kwargs={"spans": imports},
+                     daemon=True).start()
     w = walker.make_walker(sw.variants[0])
     st = results.load_steady(out / "steady.npz", fp) if (resume and (out / "steady.npz").is_file()) else None
     eng = sw.spec.engine
@@ -788,7 +790,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         stack.enter_context(_switch_interval(SWITCH_INTERVAL_MS))
         programs = stack.enter_context(engine.Programs(w, chunk, unroll=eng.unroll))
         ds = _cases_and_results(sw, w, st, chunk, out, (fp, run_fp), resume, progress_bar, log,
-                                interrupt_after_chunks, programs, stack, t0, shard)
+                                interrupt_after_chunks, programs, stack, t0, shard, imports)
         phases = _write(sw, ds, out, name)
         ds.attrs["write_phases_s"] = json.dumps({k: round(v, 4) for k, v in phases.items()})  # (in memory only)
         return ds

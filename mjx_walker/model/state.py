@@ -323,3 +323,14 @@ def from_arrays(arrays, like: State | None = None) -> State:
         return cls(**kw)
 
     return build(State, like, "")
+
+
+def structure():
+    """The pytree structure of a :class:`State` (any case, any batch: the leaves' shapes do not enter it),
+    without tracing anything: what a stored program's flat results are unflattened into."""
+    import jax
+
+    nested = {"tally": Tally, "history": History}
+    make = lambda cls: cls(**{f.name: make(nested[f.name]) if cls is State and f.name in nested else 0
+                              for f in dataclasses.fields(cls)})
+    return jax.tree_util.tree_structure(make(State))
