@@ -95,10 +95,10 @@ def test_kept_states_and_strides_equal_a_recorded_walk_with_snapshots(smoke_sw, 
     spec, lag = smoke_sw.spec.steady, sweep.orbit_lag_steps(smoke_sw)
     p, s = steady.start(w, smoke_sw.variants, smoke_sw.spec.modes, spec)
     settle, total = steady._steps(spec, w.dt)
-    chunk = engine.chunking(total, 1000)[0]
+    chunk = engine.chunking(total, 3 * steady._chunk(w.dt))[0]
     ref = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=engine.Recorder(1, _hc_sample),
                          snapshot=steady.lags(lag))
-    assert lag > 0 and steady.CHUNK_S / w.dt < chunk  # the references' own lags; other chunks than the oracle's
+    assert lag > 0 and steady._chunk(w.dt) < chunk  # the references' own lags; other chunks than the oracle's
     for got, want in zip((whole.state, *whole.orbit_state), ref.snapshot):
         for x, y in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
             np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)

@@ -375,8 +375,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 n_now = int(np.shape(bs.step)[0])
                 k += 1
                 _note_chunk(info, time.perf_counter() - t0 - (info["compile_s"] - c0), n_now, chunk_steps)
-                if kept is not None:
-                    kept.append(take(jax.device_get(bs), np.arange(B)))
+                if kept is not None:  # the device's arrays as they are (no copy, no wait: fetched once, at the end)
+                    kept.append(bs)
                 if rec is not None and k * chunk_steps + int(start_step[0]) > recorder.from_step:
                     records.append(jax.device_get(take(rec, np.asarray(recorder.cases))
                                                   if recorder.cases is not None else rec))
@@ -425,6 +425,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     info["compile_work_s"] = programs.compile_s  # every program's own compile (overlapped or not)
     info["precompile_misses"] = programs.misses - misses0
     info["steps_decided"] = int(need[:B].sum())
+    if kept is not None:
+        kept = [take(st, np.arange(B)) for st in jax.device_get(kept)]
     return _finish(hb, B, snapshot, recorder, records, info, kept)
 
 

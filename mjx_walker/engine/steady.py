@@ -33,7 +33,7 @@ from mjx_walker.model.state import NO_STEP, TALLY_RECENT, Outcome
 MAX_STRIDES = 200
 """Stride durations kept per steady case (a 200 s run at 1 s per stride)."""
 
-CHUNK_S = 0.25
+CHUNK_S = 0.5
 """The steady walk's chunk (s of simulated time). A state keeps its latest :data:`TALLY_RECENT` right
 heel contacts, so the states at the chunk ends time every stride longer than ``CHUNK_S / TALLY_RECENT``
 (shorter ones are reported, never guessed); a kept state is walked again over at most one chunk."""
