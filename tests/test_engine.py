@@ -150,6 +150,22 @@ def test_fused_bucket_is_reordered_only_where_running_cases_touch_twice_the_bloc
     assert not _scattered(np.ones(384, bool), 0)
 
 
+def test_chunk_states_and_phases_are_one_per_chunk_run(dw, default_cfg):
+    """``chunk_states=True`` keeps each chunk's end state, equal to a rollout stopped there; the timing of
+    each chunk (``chunk_phases``) is kept for every chunk run, the last one before an early stop too."""
+    p = _pushed_batch(default_cfg, [0.0, 40.0], stop_s=0.25)
+    s = engine.init_batch(dw, p)
+    res = engine.rollout(dw, p, s, 2000, chunk_steps=100, chunk_states=True)  # both stop at 0.25 s
+    n = int(np.ceil(round(0.25 / dw.dt) / 100))
+    assert res.info["chunks"] == n == len(res.chunk_states) == len(res.info["chunk_phases"]) < 20
+    assert all(len(ph) == 4 and min(ph) >= 0 for ph in res.info["chunk_phases"])
+    two = engine.rollout(dw, p, s, 200, chunk_steps=100, stop_when_done=False)
+    for a, b in zip(jax.tree_util.tree_leaves(res.chunk_states[1]), jax.tree_util.tree_leaves(two.state)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="neither compacted nor checkpointed"):
+        engine.rollout(dw, p, s, 200, chunk_steps=100, chunk_states=True, compact=True)
+
+
 def test_initial_states_through_the_program_store_are_the_traced_ones(dw, default_cfg, tmp_path):
     """The initial states' program kept in the program store gives the states of the program traced in this
     process, bit for bit, when written and when read back by a later run (no trace)."""

@@ -130,3 +130,24 @@ def test_heel_contacts_from_chunk_ends_are_complete_or_flagged():
     assert timed.tolist() == [False]
     strides, cycle, change = steady._strides(hcs, timed, 0, 0.001, 2)
     assert np.isnan(strides).all() and np.isnan(cycle).all() and np.isnan(change).all()
+
+
+def test_kept_state_targets_follow_the_step_loops_snapshot_rule():
+    """The step each kept state is walked to is the one the step loop's snapshots kept (engine.chunk.case_step:
+    after each step, the state is kept for lag k where step - 1 - last_hc == k; last_hc starts at -1, the
+    snapshot at the first state), for random heel-contact sequences, strides shorter than the lag and walks
+    that end early included."""
+    rng = np.random.default_rng(3)
+    for _ in range(400):
+        final = int(rng.integers(0, 120))
+        hc = np.unique(rng.integers(0, max(final, 1), size=int(rng.integers(0, 8))))
+        hc = hc[hc < final]
+        for lag in (0, 1, 3, 7):
+            kept, last = 0, -1  # the step of the state kept (the first state: 0)
+            for step in range(final):  # the step from `step` to `step + 1`
+                if step in hc:
+                    last = step
+                if step + 1 - 1 - last == lag:
+                    kept = step + 1
+            got = steady._targets([hc.astype(np.int64)], np.array([final]), lag)[0]
+            assert (0 if got < 0 else got) == kept, (hc.tolist(), final, lag)

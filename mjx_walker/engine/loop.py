@@ -36,6 +36,7 @@ import math
 import signal
 import time
 import types
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -104,9 +105,20 @@ class _HostBatch:
         first use compiled it on the spot: about 0.8 s of one chunk on an H100 host)."""
         import concurrent.futures
 
+        from mjx_walker.engine.programs import _LOWERING
+
         order = self.dev.put(np.arange(len(self.cur_idx), dtype=np.int32))
+
+        def make():
+            try:
+                with _LOWERING:  # (one lowering at a time in the process: see programs._LOWERING)
+                    lowered = _permute.lower(bp, bs, bsn, order)
+                return lowered.compile()
+            except Exception:  # noqa: BLE001 - compiled ahead only to save time: the reorder compiles it itself
+                return _permute
+
         pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mjx-walker-permute")
-        self.permute = pool.submit(lambda: _permute.lower(bp, bs, bsn, order).compile())
+        self.permute = pool.submit(make)
         pool.shutdown(wait=False)
 
     def upload(self):
@@ -261,6 +273,12 @@ def _note_chunk(info: dict, run_s: float, n: int, chunk_steps: int) -> None:
     info["batch_sizes"].append(n)
 
 
+def _phases(*marks: float) -> tuple:
+    """Where a chunk's wall time went (s), between its marks: the call (its launch, or a compile waited for),
+    the wait for its outcome, the host's bookkeeping and progress, compaction or checkpoint."""
+    return tuple(round(b - a, 4) for a, b in zip(marks[:-1], marks[1:]))
+
+
 def _scattered(ended: np.ndarray, n_active: int) -> bool:
     """Whether the fused kernel's running cases would fill at most half as many blocks of its cases put
     first as they touch where they are (then the rollout reorders its one bucket in place: blocks whose
@@ -387,10 +405,11 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     progress(_progress_info(B, hb, ended, run, step_now, start_step, need, w, k, n_chunks, n_now))
                 if interrupt_after_chunks is not None and k - k0 >= interrupt_after_chunks and k < n_chunks:
                     raise KeyboardInterrupt
+                t_host = time.perf_counter()
                 if stop_when_done and n_active == 0:
+                    info["chunk_phases"].append(_phases(t0, t_call, t_wait, t_host, t_host))
                     break
                 target = min(sz for sz in pl.sizes if sz >= max(n_active, 1))
-                t_host = time.perf_counter()
                 if compact and fused and _scattered(ended, n_active):
                     bp, bs, bsn = hb.reorder(ended, bp, bs, bsn)
                     info["compactions"] += 1
@@ -403,11 +422,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     hb.scatter_back(bs, bsn)
                     hb.save(ckpt, fingerprint, k)
                     last_ckpt = time.perf_counter()
-                # where the chunk's wall time went (s): the call (its launch, or a compile waited for), the
-                # wait for its outcome, the host's bookkeeping and progress, compaction / checkpoint
-                info["chunk_phases"].append(tuple(round(b - a, 4) for a, b in
-                                                  ((t0, t_call), (t_call, t_wait), (t_wait, t_host),
-                                                   (t_host, time.perf_counter()))))
+                info["chunk_phases"].append(_phases(t0, t_call, t_wait, t_host, time.perf_counter()))
     except KeyboardInterrupt:
         if ckpt is None:
             raise
@@ -470,10 +485,19 @@ def _stored_init(w: walker.Walker, signature: tuple, root: str):
     from mjx_walker.engine import program_store
     from mjx_walker.model.state import structure
 
+    from mjx_walker.engine.programs import _LOWERING
+
     store = program_store.Store(root)
     key = store.key(w, ("init", None, (), 1), signature)
     leaves = [jax.ShapeDtypeStruct(shape, dtype) for shape, dtype, _, _ in signature[1]]
     (p_abstract,) = jax.tree_util.tree_unflatten(signature[0], leaves)
-    return store.lower(lambda q: _init_states(w, q), (p_abstract,), structure(), key).compile()
+    try:
+        with _LOWERING:  # (one lowering at a time in the process: see programs._LOWERING)
+            lowered = store.lower(lambda q: _init_states(w, q), (p_abstract,), structure(), key)
+        return lowered.compile()
+    except Exception as e:  # e.g. an export jax refuses here: traced as without a store
+        warnings.warn(f"the initial states' program could not be kept in the program store ({root}); traced "
+                      f"as usual: {type(e).__name__}: {str(e)[:300]}", RuntimeWarning, stacklevel=3)
+        return lambda q: _init_states(w, q)
 
 

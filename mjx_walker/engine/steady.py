@@ -172,12 +172,16 @@ def _strides(hcs: list[np.ndarray], timed: np.ndarray, settle: int, dt: float,
 
 
 def _targets(hcs: list[np.ndarray], final_step: np.ndarray, lag: int) -> np.ndarray:
-    """Per case, the step of the state kept ``lag`` steps after a right heel contact: after the latest
-    contact that many steps before the walk's end (a step-k contact's state has step k + 1), or -1 where
-    there is none (the state kept is then the first)."""
+    """Per case, the step of the state kept ``lag`` steps after a right heel contact, as the step loop's
+    snapshots kept it (``engine.chunk.case_step``): the latest state whose own latest contact is ``lag``
+    steps back -- a contact at step k, its next one later than k + lag (a step-k contact's state has step
+    k + 1), that state reached by the walk's end. Before any contact the latest contact counts as step
+    -1 (so lag 0 keeps the first state, step 0); -1 where no state qualifies (the first state is kept)."""
     out = np.full(len(hcs), -1, np.int64)
     for i, hc in enumerate(hcs):
-        ok = hc[hc + 1 + lag <= final_step[i]]
+        hc = np.concatenate([[-1], hc])
+        nxt = np.append(hc[1:], np.iinfo(np.int64).max)
+        ok = hc[(hc + 1 + lag <= final_step[i]) & (nxt > hc + lag)]
         if ok.size:
             out[i] = ok[-1] + 1 + lag
     return out
