@@ -133,7 +133,8 @@ def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,
                   unroll: int = 1) -> engine.Programs:
     """The steady-state rollout's program for :func:`start`'s ``batch``, compiling in a thread: pass it
     to :func:`run` as ``programs``. It is lowered now, on this thread (a sweep lowers its own programs
-    only after it, so that their tracing does not slow the steady states' start)."""
+    only after it, so that their tracing does not slow the steady states' start). One plain chunk program
+    serves every ``orbit_lag`` (the kept states are walked again with it)."""
     programs = engine.Programs(w, _chunk(w.dt), unroll=unroll)
     engine.compile_ahead(programs, *batch)
     return programs
