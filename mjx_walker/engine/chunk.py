@@ -92,6 +92,12 @@ def snapshot_lags(snapshot) -> tuple[int, ...]:
     return (0,) if snapshot else ()
 
 
+def default_chunk(steps: int, dt: float, recorder: Recorder | None = None) -> int:
+    """A rollout's chunk when none is given: about 1 s of simulated time, whole record intervals, dividing
+    ``steps`` into whole chunks (:func:`chunking`)."""
+    return chunking(steps, int(round(1.0 / dt)), recorder.every if recorder else 1)[0]
+
+
 def chunking(total_steps: int, target_steps: int, record_every: int = 1) -> tuple[int, int]:
     """(chunk_steps, n_chunks) with chunk_steps * n_chunks == total_steps, chunks near ``target_steps``
     and a multiple of ``record_every`` (total_steps must be a multiple of it)."""

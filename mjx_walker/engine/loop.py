@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_walker.engine import checkpoint as ckpt_mod
-from mjx_walker.engine.chunk import Recorder, snapshot_lags, chunking
+from mjx_walker.engine.chunk import Recorder, default_chunk, snapshot_lags
 from mjx_walker.engine.devices import CPU_SAFE_BLOCK, Devices, pad_to, plan, take
 from mjx_walker.engine.programs import Programs, ahead_args, has_lapack, in_place
 from mjx_walker.model import walker
@@ -326,7 +326,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
       w: the compiled walker every case shares; p, s: batched parameters and states (case axis first).
       steps: steps to run at most (rounded up to whole chunks; cases stop at their own ``stop_step``).
       chunk_steps: steps per jitted call (None: about 1 s of simulated time, dividing ``steps`` into whole
-        chunks of whole record intervals; see :func:`chunking`).
+        chunks of whole record intervals; see :func:`default_chunk`).
       recorder: what to sample (None: nothing); snapshot: keep the latest right-heel-contact state
         (True), or a tuple of states, the latest ``lag`` steps after one, per lag (a tuple of ints).
       compact: shrink the batch to the cases still running between chunks (not with a recorder).
@@ -353,7 +353,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         raise ValueError("recorded rollouts (a recorder, chunk states) are neither compacted nor checkpointed")
     t_wall = time.perf_counter()
     if chunk_steps is None:
-        chunk_steps, _ = chunking(steps, int(round(1.0 / w.dt)), recorder.every if recorder else 1)
+        chunk_steps = default_chunk(steps, w.dt, recorder)
     B = int(np.shape(s.step)[0])
     fused = in_place(w)
     pl = plan(B, devices, min_bucket, single=fused)

@@ -155,15 +155,24 @@ class Programs:
                 self.chunk = chunk_program(self.w, chunk_steps, recorder, lags, unroll, self.constants)
                 self.jitted = jax.jit(self.chunk)
             return
+        bad = self._lacking(p)
+        if bad is not None:
+            raise ValueError(f"parameters.{leaf_names(p)[bad]}: these programs compiled it in as a constant of the "
+                             "fused kernel, and this batch holds other values; make new programs for it")
+
+    def fits(self, p) -> bool:
+        """Whether these programs compute the host batch ``p`` (it holds their constants, or none are fixed yet)."""
+        return self._lacking(p) is None
+
+    def _lacking(self, p) -> int | None:
+        """The index of a constant leaf that the host batch ``p`` does not hold in every case, or None (also
+        while no constants are fixed)."""
         if not self.constants:
-            return
+            return None
         from mjx_walker.engine.kernel import holds
 
         leaves = jax.tree_util.tree_leaves(p)
-        for i, v in self.constants.items():
-            if not holds(leaves[i], v):
-                raise ValueError(f"parameters.{leaf_names(p)[i]}: these programs compiled it in as a constant of the "
-                                 "fused kernel, and this batch holds other values; make new programs for it")
+        return next((i for i, v in self.constants.items() if not holds(leaves[i], v)), None)
 
     def _note(self, what: str, n: int, t0: float) -> None:
         t1 = time.perf_counter()

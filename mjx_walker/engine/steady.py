@@ -188,14 +188,14 @@ def _targets(hcs: list[np.ndarray], final_step: np.ndarray, lag: int) -> np.ndar
     return out
 
 
-def _walk_to(w, p, states: list, target: np.ndarray, chunk: int, unroll: int, programs) -> object:
+def _walk_to(w, p, kept, target: np.ndarray, chunk: int, unroll: int, programs) -> object:
     """Each case's state at step ``target`` (-1: its first state): walked from its last kept state at
-    or before that step (at most one chunk), with the same program as the walk."""
-    steps = np.stack([np.asarray(st.step) for st in states], 1).astype(np.int64)  # (n, kept states)
-    first = np.asarray(states[0].step).astype(np.int64)
-    goal = np.where(target < 0, first, target)
+    or before that step (at most one chunk), with the same program as the walk. ``kept``: the kept
+    states stacked, (case, kept state, ...) a leaf."""
+    steps = np.asarray(kept.step).astype(np.int64)  # (n, kept states)
+    goal = np.where(target < 0, steps[:, 0], target)
     at = np.array([np.flatnonzero(row <= g)[-1] for row, g in zip(steps, goal)])  # its latest kept state before
-    s0 = jax.tree_util.tree_map(lambda *xs: np.stack(xs, 1)[np.arange(len(at)), at], *states)
+    s0 = jax.tree_util.tree_map(lambda x: x[np.arange(len(at)), at], kept)
     if np.all(steps[np.arange(len(at)), at] == goal):
         return s0
     p2 = p.replace(stop_step=goal.astype(np.asarray(p.stop_step).dtype))
@@ -225,9 +225,10 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
         states = [jax.tree_util.tree_map(np.asarray, s)] + res.chunk_states
         hcs, timed = heel_contacts(states)
         final = np.asarray(res.state.step).astype(np.int64)
+        kept = jax.tree_util.tree_map(lambda *xs: np.stack(xs, 1), *states)  # (case, kept state, ...)
         # Each kept state is the latest of its lag: if the walk ended between them, the last comes from the
         # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
-        snap, *orbit = (_walk_to(w, p, states, _targets(hcs, final, lag), chunk, unroll, programs)
+        snap, *orbit = (_walk_to(w, p, kept, _targets(hcs, final, lag), chunk, unroll, programs)
                         for lag in lags(orbit_lag))
     finally:
         if own:

@@ -379,7 +379,7 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     rec_cases = [i for i, j in enumerate(jobs) if j.metrics]
     rec_from = max(0, total - steps_of("record_last_s", record_last_s, dt) - int(round(1.0 / dt)))
     rec = engine.Recorder(every, engine.lean_sample, from_step=rec_from, cases=tuple(rec_cases)) if rec_cases else None
-    chunk = engine.chunking(total, int(round(1.0 / dt)), every if rec is not None else 1)[0]
+    chunk = engine.default_chunk(total, dt, rec)
     res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=rec, progress=progress,
                          programs=_kept_programs(programs, w, p, (chunk, rec, (), 1)))
     outcome = np.asarray(res.state.outcome)
@@ -410,12 +410,9 @@ def _kept_programs(kept: dict | None, w: walker.Walker, p, setup: tuple) -> engi
     if kept is None:
         return None
     prog = kept.get(setup)
-    if prog is not None:
-        try:
-            prog.fix_constants(p)
-        except ValueError:  # another walker's constants: these programs would give it wrong results
-            prog.close(wait=False)
-            prog = None
+    if prog is not None and not prog.fits(p):  # another walker's constants: they would give it wrong results
+        prog.close(wait=False)
+        prog = None
     if prog is None:
         prog = kept[setup] = engine.Programs(w, *setup)
     return prog
@@ -708,29 +705,24 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
 
     kept: dict = {}  # the generations' programs, by setup
     try:
-        _search(calibs, states, searching, w, first, kept, t_start, progress, log, names, dirs, len(specs))
+        while any(searching(i) for i in range(len(states))):
+            live = [i for i in range(len(states)) if searching(i)]
+            jobs, owners, asked = _ask(calibs, states, live)
+            results, info = evaluate_jobs(w, jobs, first.spec.record_last_s, first.spec.record_interval_s,
+                                          progress=progress, programs=kept)
+            per = _per_candidate(calibs, owners, results)
+            wall = time.perf_counter() - t_start
+            for i in live:
+                st = states[i]
+                _tell(calibs[i], st, asked[i], [per[(i, c_i)] for c_i in range(len(asked[i][0]))], info, wall,
+                      log if len(specs) == 1 else (lambda msg, s=names[i]: log(f"{s}: {msg}")))
+                _write_outputs(dirs[i], st, calibs[i])
+                blob = pickle.dumps(st)
+                outputs.atomic_write(dirs[i] / "state.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
     finally:
         for prog in kept.values():
             prog.close(wait=False)
     return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
-
-
-def _search(calibs, states, searching, w, first, kept, t_start, progress, log, names, dirs, n_specs) -> None:
-    """The generations of every live search (:func:`calibrate`), until none is searching."""
-    while any(searching(i) for i in range(len(states))):
-        live = [i for i in range(len(states)) if searching(i)]
-        jobs, owners, asked = _ask(calibs, states, live)
-        results, info = evaluate_jobs(w, jobs, first.spec.record_last_s, first.spec.record_interval_s,
-                                      progress=progress, programs=kept)
-        per = _per_candidate(calibs, owners, results)
-        wall = time.perf_counter() - t_start
-        for i in live:
-            st = states[i]
-            _tell(calibs[i], st, asked[i], [per[(i, c_i)] for c_i in range(len(asked[i][0]))], info, wall,
-                  log if n_specs == 1 else (lambda msg, s=names[i]: log(f"{s}: {msg}")))
-            _write_outputs(dirs[i], st, calibs[i])
-            blob = pickle.dumps(st)
-            outputs.atomic_write(dirs[i] / "state.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
 
 
 def accepted_candidate(spec: CalibSpec, res: dict, last_horizon: bool, modes: tuple[str, ...]) -> bool:

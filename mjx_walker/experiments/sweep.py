@@ -737,14 +737,9 @@ def _write(sw: Sweep, ds, out: Path, name: str) -> dict:
     (out / "grid.nc").unlink(missing_ok=True)
     if sw.spec.method == "bisect":
         boundary.remove_rounds(out, sw.spec.bisect.rounds)
-    t3 = t4 = time.perf_counter()
-    if name == "results.nc":
-        rows = results.write_boundaries(ds, out / "boundaries.csv")
-        t3 = time.perf_counter()
-        plots.fig5(ds, out / "fig5.png", rows)
-        t4 = time.perf_counter()
+    derived = plots.write_derived(ds, out) if name == "results.nc" else {"boundaries": 0.0, "plot": 0.0}
     (out / "checkpoint.npz").unlink(missing_ok=True)
-    return {"import": t1 - t0, "save": t2 - t1, "boundaries": t3 - t2, "plot": t4 - t3}
+    return {"import": t1 - t0, "save": t2 - t1, **derived}
 
 
 def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,

@@ -485,8 +485,14 @@ def fig6(z: dict, doc: dict, path) -> None:
     plt.close(fig)
 
 
-def write_derived(ds, out: str | Path) -> None:
-    """``boundaries.csv`` and ``fig5.png`` from a results Dataset (no simulation)."""
+def write_derived(ds, out: str | Path) -> dict:
+    """``boundaries.csv`` and ``fig5.png`` from a results Dataset (no simulation). Returns what each took
+    (s: ``boundaries``, ``plot``)."""
+    import time
+
     out = Path(out)
+    t0 = time.perf_counter()
     rows = results.write_boundaries(ds, out / "boundaries.csv")
+    t1 = time.perf_counter()
     fig5(ds, out / "fig5.png", rows)
+    return {"boundaries": t1 - t0, "plot": time.perf_counter() - t1}

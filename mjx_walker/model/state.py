@@ -287,6 +287,10 @@ def to_arrays(s: State, prefix: str = "") -> dict:
 _ADDED_FIELDS = {"sliding": ("touching", "int8")}
 
 
+_NESTED = {"tally": Tally, "history": History}
+"""The State fields that are tables of their own."""
+
+
 def from_arrays(arrays, like: State | None = None) -> State:
     """The inverse of :func:`to_arrays`. With ``like``, shapes and dtypes must match it (ConfigError
     otherwise); without, they are taken from the arrays (bool fields restored from 0/1). A file written
@@ -298,15 +302,14 @@ def from_arrays(arrays, like: State | None = None) -> State:
         if key not in arrays and shape_of in arrays:
             arrays[key] = np.zeros(np.shape(arrays[shape_of]), dtype)
 
-    nested = {"tally": Tally, "history": History}
     bools = {"in_contact", "touching", "history.events", "accepted"}
 
     def build(cls, ref, prefix):
         kw = {}
         for f in dataclasses.fields(cls):
             key = prefix + f.name
-            if f.name in nested and cls is State:
-                kw[f.name] = build(nested[f.name], getattr(ref, f.name) if ref is not None else None, key + ".")
+            if f.name in _NESTED and cls is State:
+                kw[f.name] = build(_NESTED[f.name], getattr(ref, f.name) if ref is not None else None, key + ".")
                 continue
             if key not in arrays:
                 raise ConfigError(f"saved state has no '{key}' (written by another version?)")
@@ -330,7 +333,6 @@ def structure():
     without tracing anything: what a stored program's flat results are unflattened into."""
     import jax
 
-    nested = {"tally": Tally, "history": History}
-    make = lambda cls: cls(**{f.name: make(nested[f.name]) if cls is State and f.name in nested else 0
+    make = lambda cls: cls(**{f.name: make(_NESTED[f.name]) if cls is State and f.name in _NESTED else 0
                               for f in dataclasses.fields(cls)})
     return jax.tree_util.tree_structure(make(State))
