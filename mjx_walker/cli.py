@@ -429,10 +429,11 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _summary(ds, out) -> None:
-    print(json.dumps({"cases": int(ds.attrs["cases"]), "wall_s": round(float(ds.attrs["wall_s"]), 2),
-                      "run_s": round(float(ds.attrs["run_s"]), 2), "compile_s": round(float(ds.attrs["compile_s"]), 2),
-                      "device": ds.attrs["device"], "dtype": ds.attrs["dtype"]}))
+def _summary(a: dict, out) -> None:
+    """A finished run's one-line summary, from its results' attributes."""
+    print(json.dumps({"cases": int(a["cases"]), "wall_s": round(float(a["wall_s"]), 2),
+                      "run_s": round(float(a["run_s"]), 2), "compile_s": round(float(a["compile_s"]), 2),
+                      "device": a["device"], "dtype": a["dtype"]}))
     print(f"wrote {Path(out).resolve()}")
 
 
@@ -443,18 +444,19 @@ def _sweep(args) -> int:
     if args.coordinator:
         from mjx_walker.experiments import shards
 
-        ds = shards.run_distributed(sw, args.out, args.process_id, args.num_processes, resume=args.resume,
-                                    progress_bar=not args.quiet, log=_log)
-    else:
-        ds = sweep.run(sw, args.out, resume=args.resume, progress_bar=not args.quiet, log=_log, shard=args.shard)
-    _summary(ds, sweep.shard_folder(args.out, args.shard) if args.shard else args.out)
+        attrs = dict(shards.run_distributed(sw, args.out, args.process_id, args.num_processes, resume=args.resume,
+                                            progress_bar=not args.quiet, log=_log).attrs)
+    else:  # (the files written, not read back: the summary is the results' attributes)
+        attrs = sweep.run(sw, args.out, resume=args.resume, progress_bar=not args.quiet, log=_log, shard=args.shard,
+                          dataset=False)
+    _summary(attrs, sweep.shard_folder(args.out, args.shard) if args.shard else args.out)
     return 0
 
 
 def _merge(args) -> int:
     from mjx_walker.experiments import shards
 
-    _summary(shards.merge(args.dir, log=_log), args.dir)
+    _summary(shards.merge(args.dir, log=_log).attrs, args.dir)
     return 0
 
 

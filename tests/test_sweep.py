@@ -552,3 +552,59 @@ def test_a_responses_steady_state_walks_on_its_walkers_backend(monkeypatch, tmp_
     with pytest.raises(_Backend, match="^pallas$"):
         response.run("default", tmp_path / "r", overrides={"sim.dynamics": "planar", "sim.backend": "pallas"},
                      progress_bar=False)
+
+
+# --------------------------------------------------------------------------------------------------
+# the writer process (io.writer)
+# --------------------------------------------------------------------------------------------------
+
+def _contents_of(ds) -> dict:
+    """``results.contents``' shape, from a results Dataset."""
+    return {"data": {k: (v.dims, v.values, dict(v.attrs)) for k, v in ds.data_vars.items()},
+            "coords": {k: v.values for k, v in ds.coords.items()}, "attrs": dict(ds.attrs)}
+
+
+def test_the_writer_process_writes_what_this_process_writes(smoke, tmp_path):
+    """The same results file, boundaries and figure from the writer process as from this one."""
+    from mjx_walker.io import writer
+
+    _, _, ds = smoke
+    c = _contents_of(ds)
+    (tmp_path / "here").mkdir()
+    (tmp_path / "there").mkdir()
+    writer.write_files(c, tmp_path / "here", "results.nc", derived=True)
+    with writer.Writer() as w:
+        took = w.write(c, tmp_path / "there", "results.nc", derived=True)
+    assert took["where"] == "process" and took["plot"] > 0
+    a, b = (results.open_results(tmp_path / d) for d in ("here", "there"))
+    assert a.identical(b)
+    assert (tmp_path / "here" / "boundaries.csv").read_text() == (tmp_path / "there" / "boundaries.csv").read_text()
+    assert (tmp_path / "there" / "fig5.png").stat().st_size > 10_000
+
+
+def test_a_failed_writer_process_leaves_the_files_to_this_one(smoke, tmp_path):
+    """A writer that dies before it is ready (here: exits at once, saying why): a warning naming its
+    error, and the files written here all the same."""
+    from mjx_walker.io import writer
+
+    _, _, ds = smoke
+    w = writer.Writer([sys.executable, "-c", "import sys; sys.stderr.write('no xarray here'); sys.exit(3)"])
+    with pytest.warns(RuntimeWarning, match="writer process failed.*no xarray here"):
+        took = w.write(_contents_of(ds), tmp_path, "results.nc", derived=False)
+    assert took["where"] == "inline"
+    np.testing.assert_array_equal(results.open_results(tmp_path)["outcome"].values, ds["outcome"].values)
+    assert not (tmp_path / "fig5.png").exists()  # derived=False: the results file only
+
+
+@pytest.mark.slow
+def test_a_sweep_written_by_the_writer_process_equals_one_written_here(smoke, tmp_path):
+    """``engine.writer = "process"`` end to end: the same results as the module's run (written here), and
+    the command's summary without reading them back."""
+    sw, _, ds = smoke
+    sw2 = sweep.load(SMOKE, ["engine.writer=process"])
+    attrs = sweep.run(sw2, tmp_path / "run", progress_bar=False, dataset=False)
+    assert isinstance(attrs, dict) and json.loads(attrs["write_phases_s"])["where"] == "process"
+    ds2 = results.open_results(tmp_path / "run")
+    for v in ds.data_vars:
+        np.testing.assert_array_equal(ds2[v].values, ds[v].values, err_msg=v)
+    assert (tmp_path / "run" / "fig5.png").is_file() and not (tmp_path / "run" / "checkpoint.npz").exists()

@@ -52,6 +52,38 @@ from mjx_walker.model import walker
 from mjx_walker.model.state import State, WalkerParams, done
 
 
+class ChunkStates:
+    """Every case's state after each chunk of a rollout (``rollout(chunk_states=True)``), kept on the
+    device as the chunks left them and fetched only as asked: ``states[k]`` is chunk k's state (host
+    arrays, case axis first, cached), :meth:`fields` some of every chunk's leaves. (A steady walk needs a
+    few leaves of every chunk end and whole states of two or three: fetching every state took one
+    transfer a leaf a chunk, thousands.)"""
+
+    def __init__(self, trees: list, n: int):
+        self._trees, self._n, self._host = trees, n, {}
+
+    def __len__(self) -> int:
+        return len(self._trees)
+
+    def __getitem__(self, k: int):
+        k = range(len(self))[k]
+        if k not in self._host:
+            self._host[k] = take(jax.device_get(self._trees[k]), np.arange(self._n))
+        return self._host[k]
+
+    def fetch(self, ks) -> list:
+        """The states of chunks ``ks`` (host arrays), fetched together."""
+        need = sorted({range(len(self))[k] for k in ks} - set(self._host))
+        for k, tree in zip(need, jax.device_get([self._trees[k] for k in need])):
+            self._host[k] = take(tree, np.arange(self._n))
+        return [self[k] for k in ks]
+
+    def fields(self, pick) -> list:
+        """``pick(state)`` (a pytree of some of its leaves) of every chunk's state, as host arrays."""
+        got = jax.device_get([pick(t) for t in self._trees])
+        return [jax.tree_util.tree_map(lambda x: np.asarray(x)[:self._n], g) for g in got]
+
+
 @dataclasses.dataclass
 class RolloutResult:
     """Host (numpy) results of :func:`rollout`, in the input's case order.
@@ -62,14 +94,14 @@ class RolloutResult:
         (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``compactions``, ``steps_computed`` (case-steps the device
         stepped, padding and frozen cases included), ``steps_decided`` (case-steps the cases needed),
         ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``); chunk_states: with
-        ``chunk_states=True``, the state after each chunk (a list of states, case axis first), else None.
+        ``chunk_states=True``, the state after each chunk (:class:`ChunkStates`), else None.
     """
 
     state: Any
     snapshot: Any
     records: dict | None
     info: dict
-    chunk_states: list | None = None
+    chunk_states: ChunkStates | None = None
 
 
 def _ended(host_p: WalkerParams, cur_idx: np.ndarray, bs: State) -> tuple[np.ndarray, np.ndarray]:
@@ -441,7 +473,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     info["precompile_misses"] = programs.misses - misses0
     info["steps_decided"] = int(need[:B].sum())
     if kept is not None:
-        kept = [take(st, np.arange(B)) for st in jax.device_get(kept)]
+        kept = ChunkStates(kept, B)
     return _finish(hb, B, snapshot, recorder, records, info, kept)
 
 

@@ -140,6 +140,13 @@ def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,
     return programs
 
 
+def _few(step, n_hc, hc_recent):
+    """A state's leaves that time its strides, as :func:`heel_contacts` reads them."""
+    import types
+
+    return types.SimpleNamespace(step=step, n_hc=n_hc, tally=types.SimpleNamespace(hc_recent=hc_recent))
+
+
 def heel_contacts(states: list) -> tuple[list[np.ndarray], np.ndarray]:
     """Per case, the steps of every right heel contact seen by a walk whose states ``states`` (the first
     one and each chunk end, case axis first) were kept, sorted; and (n,) bool, whether that is all of them
@@ -188,21 +195,42 @@ def _targets(hcs: list[np.ndarray], final_step: np.ndarray, lag: int) -> np.ndar
     return out
 
 
-def _walk_to(w, p, kept, target: np.ndarray, chunk: int, unroll: int, programs) -> object:
-    """Each case's state at step ``target`` (-1: its first state): walked from its last kept state at
-    or before that step (at most one chunk), with the same program as the walk. ``kept``: the kept
-    states stacked, (case, kept state, ...) a leaf."""
-    steps = np.asarray(kept.step).astype(np.int64)  # (n, kept states)
+def _starts(steps: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per case, the step to walk to (``target``; -1: its first state, step ``steps[:, 0]``) and the index
+    of its latest kept state at or before it (``steps``: (n, kept states), the first state then each
+    chunk end)."""
     goal = np.where(target < 0, steps[:, 0], target)
-    at = np.array([np.flatnonzero(row <= g)[-1] for row, g in zip(steps, goal)])  # its latest kept state before
-    s0 = jax.tree_util.tree_map(lambda x: x[np.arange(len(at)), at], kept)
-    if np.all(steps[np.arange(len(at)), at] == goal):
+    at = np.array([np.flatnonzero(row <= g)[-1] for row, g in zip(steps, goal)])
+    return goal, at
+
+
+def _walk_to(w, p, kept: list, goal: np.ndarray, at: np.ndarray, chunk: int, unroll: int, programs) -> object:
+    """Each case's state at step ``goal``, walked from its kept state ``at`` (``kept[k]``: the first state,
+    then each chunk end, host arrays; at most one chunk), with the same program as the walk."""
+    uniq = sorted(set(at.tolist()))  # (only the kept states some case starts from)
+    pos = np.searchsorted(uniq, at)
+    s0 = jax.tree_util.tree_map(lambda *xs: np.stack(xs)[pos, np.arange(len(at))], *(kept[k] for k in uniq))
+    if np.array_equal(np.asarray(s0.step).astype(np.int64), goal):
         return s0
     p2 = p.replace(stop_step=goal.astype(np.asarray(p.stop_step).dtype))
     res = engine.rollout(w, p2, s0, chunk, chunk_steps=chunk, unroll=unroll, programs=programs)
     if not np.array_equal(np.asarray(res.state.step), goal):  # an ended case stops earlier: not the state asked
         raise RuntimeError(f"steady: walked to steps {np.asarray(res.state.step)}, asked {goal}")
     return res.state
+
+
+class _Kept:
+    """The walk's kept states: its first state (host) and the chunk ends (``ChunkStates``), each fetched
+    only when a walk starts from it."""
+
+    def __init__(self, first, chunk_states):
+        self.first, self.cs = first, chunk_states
+
+    def __len__(self) -> int:
+        return 1 + len(self.cs)
+
+    def __getitem__(self, k: int):
+        return self.first if k == 0 else self.cs[k - 1]
 
 
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
@@ -222,14 +250,18 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
         res = engine.rollout(w, p, s, total, chunk_steps=chunk, unroll=unroll, progress=progress,
                              programs=programs, chunk_states=True)
         t0 = time.perf_counter()
-        states = [jax.tree_util.tree_map(np.asarray, s)] + res.chunk_states
-        hcs, timed = heel_contacts(states)
+        first = jax.tree_util.tree_map(np.asarray, s)
+        pick = lambda st: (st.step, st.n_hc, st.tally.hc_recent)  # (what times the strides, of every state)
+        few = [pick(first)] + res.chunk_states.fields(pick)
+        hcs, timed = heel_contacts([_few(*f) for f in few])
         final = np.asarray(res.state.step).astype(np.int64)
-        kept = jax.tree_util.tree_map(lambda *xs: np.stack(xs, 1), *states)  # (case, kept state, ...)
+        steps = np.stack([np.asarray(f[0]) for f in few], 1).astype(np.int64)  # (case, kept state)
         # Each kept state is the latest of its lag: if the walk ended between them, the last comes from the
         # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
-        snap, *orbit = (_walk_to(w, p, kept, _targets(hcs, final, lag), chunk, unroll, programs)
-                        for lag in lags(orbit_lag))
+        starts = [_starts(steps, _targets(hcs, final, lag)) for lag in lags(orbit_lag)]
+        kept = _Kept(first, res.chunk_states)
+        res.chunk_states.fetch(sorted({int(k) - 1 for _, at in starts for k in at if k > 0}))  # together
+        snap, *orbit = (_walk_to(w, p, kept, goal, at, chunk, unroll, programs) for goal, at in starts)
     finally:
         if own:
             programs.close(wait=False)

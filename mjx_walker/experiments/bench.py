@@ -74,9 +74,8 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
     from mjx_walker.experiments import sweep
 
     t0 = time.perf_counter()
-    ds = sweep.run(sw, out_dir, progress_bar=False, log=log)
+    a = sweep.run(sw, out_dir, progress_bar=False, log=log, dataset=False)  # (its files written, not read back)
     wall = time.perf_counter() - t0
-    a = ds.attrs
     compile_s = float(a["compile_s"])
     steady_compile_s = float(a.get("steady_compile_s", float("nan")))  # NaN: steady states resumed from a file
     prepare_compile_s = float(a.get("prepare_compile_s", 0.0))  # the steady states' first program lowered
@@ -101,8 +100,10 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
            "steady_precompile_misses": int(a.get("steady_precompile_misses", 0)),
            **{k: float(a.get(k, float("nan"))) for k in ("prepare_s", "steady_call_s", "cases_s", "rollout_wall_s")},
            "write_s": wall - float(a.get("wall_s", float("nan"))),  # results, boundaries, the plot
-           "build_s": float(a.get("build_s", float("nan"))),  # the results Dataset, inside write_s
-           "write_phases_s": json.loads(a.get("write_phases_s", "{}")),  # import, save, boundaries, plot
+           # the results' contents (this process) and their Dataset (where they were written), inside write_s
+           "build_s": float(a.get("contents_s", float("nan"))) + json.loads(a.get("write_phases_s", "{}")).get("build", 0.0),
+           # wait (for the writer's or the imports), build, save, boundaries, plot; where: process or inline
+           "write_phases_s": json.loads(a.get("write_phases_s", "{}")),
            "xla_flags": os.environ.get("XLA_FLAGS", "")}
     return row
 

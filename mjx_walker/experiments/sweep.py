@@ -123,6 +123,10 @@ class EngineSpec:
     precompile: bool = flag("compile every batch size the sweep's rollout can reach at the start, side by side "
                             "in threads and while the steady states run (on the sweep's first compile "
                             "the wait is the longest compile, not their sum)", default=True)
+    writer: str = choice(("auto", "process", "inline"),
+                         "where results.nc, boundaries.csv and fig5.png are written: a writer process started "
+                         "with the sweep (io.writer: its imports off the sweep's process), this one, or auto: "
+                         "the process where the sweep runs on a GPU", default="auto")
 
 
 SWITCH_INTERVAL_MS = 0.2
@@ -646,7 +650,7 @@ def _warn_unconverged(sw: Sweep, st: steady_mod.Steady, log) -> None:
 
 def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume: bool, progress_bar: bool,
           interrupt_after_chunks, programs: engine.Programs, steady_programs, times: dict, imports=()):
-    """The grid's cases in one batched rollout (checkpointed), as a results Dataset."""
+    """The grid's cases in one batched rollout (checkpointed), as the results' contents (``results.contents``)."""
     from mjx_walker.io import results
 
     eng = sw.spec.engine
@@ -671,9 +675,9 @@ def _grid(sw: Sweep, w, st, cases: Cases, chunk: int, out: Path, fp: str, resume
                 peak_bytes=engine.peak_device_bytes(),
                 program_store=_store_counts(programs, steady_programs))
     t_build = time.perf_counter()
-    ds = results.build(sw, st, cases, res.state, info, fp)
-    ds.attrs["build_s"] = time.perf_counter() - t_build
-    return ds
+    c = results.contents(sw, st, cases, res.state, info, fp)
+    c["attrs"]["contents_s"] = time.perf_counter() - t_build
+    return c
 
 
 def _store_counts(*programs) -> dict:
@@ -711,40 +715,66 @@ def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, 
              "cases_s": time.perf_counter() - t_cases}
     log(f"cases: {cases.n_grid} pushed{f' (shard {shard[0]} of {shard[1]})' if shard else ''} + "
         f"{len(cases.steady_of) - cases.n_grid} controls, horizon {sw.spec.horizon_s:g} s")
+    c = None
     if ds is None:
-        ds = _grid(sw, w, st, cases, chunk, out, run_fp, resume, progress_bar, interrupt_after_chunks, programs,
-                   steady_programs, times, imports)
+        c = _grid(sw, w, st, cases, chunk, out, run_fp, resume, progress_bar, interrupt_after_chunks, programs,
+                  steady_programs, times, imports)
         if sw.spec.method == "bisect":
+            ds, c = results.dataset(c), None
             results.save(ds, grid_file)
     if sw.spec.method == "bisect":
         ds = boundary.run(sw, cases, ds, w, out, run_fp, chunk, resume, progress_bar, log)
     if shard is not None:
-        ds.attrs.update({"shard": f"{shard[0]}/{shard[1]}", "shard_index": shard[0], "shard_count": shard[1],
-                         "sweep_fingerprint": fp})
-    return ds
+        (ds.attrs if ds is not None else c["attrs"]).update(
+            {"shard": f"{shard[0]}/{shard[1]}", "shard_index": shard[0], "shard_count": shard[1],
+             "sweep_fingerprint": fp})
+    return c, ds
 
 
-def _write(sw: Sweep, ds, out: Path, name: str) -> dict:
-    """A finished run's files: its results (``name``), and for a whole sweep's ``results.nc`` the derived
-    files; the intermediate files go. Returns what each took (s: ``import``, ``save``, ``boundaries``,
-    ``plot``)."""
-    t0 = time.perf_counter()
-    from mjx_walker.io import plots, results  # (imported ahead in a thread: this waits for it)
+def _write(sw: Sweep, c: dict | None, ds, out: Path, name: str, writer=None) -> dict:
+    """A finished run's files: its results (``name``; from the contents ``c``, or the Dataset ``ds``), and
+    for a whole sweep's ``results.nc`` the derived files; the intermediate files go. With a ``writer``
+    (``io.writer.Writer``) and contents, that process writes them. Returns what each part took (s:
+    ``wait`` (for imports), ``build``, ``save``, ``boundaries``, ``plot``) and ``where`` they were written."""
+    derived = name == "results.nc"
+    if c is not None and writer is not None:
+        phases = writer.write(c, out, name, derived)
+    else:
+        t0 = time.perf_counter()
+        from mjx_walker.io import writer as writer_mod  # (imported ahead in a thread: this waits for it)
+        from mjx_walker.io import plots, results
 
-    t1 = time.perf_counter()
-    results.save(ds, out / name)
-    t2 = time.perf_counter()
+        t1 = time.perf_counter()
+        if ds is None:
+            ds, phases = writer_mod.write_files(c, out, name, derived)
+        else:
+            t2 = time.perf_counter()
+            results.save(ds, out / name)
+            t3 = time.perf_counter()
+            more = plots.write_derived(ds, out) if derived else {"boundaries": 0.0, "plot": 0.0}
+            phases = {"build": 0.0, "save": t3 - t2, **more}
+        phases = dict(phases, wait=t1 - t0, where="inline")
     (out / "grid.nc").unlink(missing_ok=True)
     if sw.spec.method == "bisect":
         boundary.remove_rounds(out, sw.spec.bisect.rounds)
-    derived = plots.write_derived(ds, out) if name == "results.nc" else {"boundaries": 0.0, "plot": 0.0}
     (out / "checkpoint.npz").unlink(missing_ok=True)
-    return {"import": t1 - t0, "save": t2 - t1, **derived}
+    return phases
+
+
+def _use_writer(sw: Sweep) -> bool:
+    """Whether a writer process writes the run's files (``engine.writer``; a bisecting sweep's Dataset is
+    made in this process for its rounds, so it writes it itself)."""
+    mode = sw.spec.engine.writer
+    if sw.spec.method == "bisect" or mode == "inline":
+        return False
+    return mode == "process" or jax.default_backend() != "cpu"
 
 
 def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,
-        interrupt_after_chunks: int | None = None, shard: tuple[int, int] | None = None):
-    """Run (or resume) a sweep into ``out_dir``; returns the results as an ``xarray.Dataset``.
+        interrupt_after_chunks: int | None = None, shard: tuple[int, int] | None = None, dataset: bool = True):
+    """Run (or resume) a sweep into ``out_dir``; returns the results as an ``xarray.Dataset`` (with
+    ``dataset=False``: only its attributes, a dict, without reading the files back: what the command
+    line prints).
 
     ``shard=(K, N)``: only shard K of N (:func:`shard_cases`: every steady state and control, every
     N-th pushed case), into ``out_dir/shard-K-of-N`` (its own checkpoint and ``resume``), written as
@@ -768,24 +798,37 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
             from mjx_walker.io import plots
 
             plots.write_derived(ds, out)
-        return ds
+        return ds if dataset else dict(ds.attrs)
     (out / "sweep.toml").write_text(sw.source)
     (out / "fingerprint").write_text(run_fp + "\n")
     t0 = time.perf_counter()
-    # What writing the results needs (xarray with pandas, matplotlib) is imported from the start, in a thread:
-    # a second or more of the host's time, now mostly where the main thread waits on programs and the device.
-    imports: list = []
-    threading.Thread(target=_import_quietly, args=("xarray", "mjx_walker.io.plots"), kwargs={"spans": imports},
-                     daemon=True).start()
-    w = walker.make_walker(sw.variants[0])
-    st = results.load_steady(out / "steady.npz", fp) if (resume and (out / "steady.npz").is_file()) else None
-    eng = sw.spec.engine
-    chunk = max(1, steps_of("engine.chunk_s", eng.chunk_s, sw.dt))
-    with contextlib.ExitStack() as stack:  # the programs' compile threads end with the run
+    with contextlib.ExitStack() as stack:  # the programs' compile threads and the writer end with the run
+        writer = imports = None
+        if _use_writer(sw):
+            from mjx_walker.io.writer import Writer
+
+            writer = stack.enter_context(Writer())
+        else:
+            # What writing the results needs (xarray with pandas, matplotlib) is imported from the start, in a
+            # thread: it slows this thread's host work beside it (the interpreter lock), but less than it costs.
+            imports = []
+            threading.Thread(target=_import_quietly, args=("xarray", "mjx_walker.io.plots"),
+                             kwargs={"spans": imports}, daemon=True).start()
+        w = walker.make_walker(sw.variants[0])
+        st = results.load_steady(out / "steady.npz", fp) if (resume and (out / "steady.npz").is_file()) else None
+        eng = sw.spec.engine
+        chunk = max(1, steps_of("engine.chunk_s", eng.chunk_s, sw.dt))
         stack.enter_context(_switch_interval(SWITCH_INTERVAL_MS))
         programs = stack.enter_context(engine.Programs(w, chunk, unroll=eng.unroll))
-        ds = _cases_and_results(sw, w, st, chunk, out, (fp, run_fp), resume, progress_bar, log,
-                                interrupt_after_chunks, programs, stack, t0, shard, imports)
-        phases = _write(sw, ds, out, name)
-        ds.attrs["write_phases_s"] = json.dumps({k: round(v, 4) for k, v in phases.items()})  # (in memory only)
-        return ds
+        c, ds = _cases_and_results(sw, w, st, chunk, out, (fp, run_fp), resume, progress_bar, log,
+                                   interrupt_after_chunks, programs, stack, t0, shard, imports or ())
+        phases = _write(sw, c, ds, out, name, writer)
+    if writer is not None and writer.ready_at is not None:  # when its imports were done, after its start
+        phases["writer_ready_s"] = writer.ready_at - writer.started
+    write_phases = json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in phases.items()})
+    if ds is None and dataset:
+        ds = results.open_results(out / name)
+    if ds is None:
+        return dict(c["attrs"], write_phases_s=write_phases)
+    ds.attrs["write_phases_s"] = write_phases  # (in memory only)
+    return ds if dataset else dict(ds.attrs)

@@ -402,7 +402,9 @@ def fig5(ds, path, rows: list[dict] | None = None) -> None:
                         label="without reset")
                 ax.plot([r["timing_pct"] for r in rn], [r["lower_N"] for r in rn], "--", color="0.5", lw=0.9)
         ax.axhline(0, color="k", lw=0.5)
-        ax.set_title(f"{chr(65 + k)}: {MODE_TITLES.get(mode, mode)}", fontsize=10)
+        # y given: the title's place is fixed, not found from every tick label's extent at each draw (a
+        # third of the figure's drawing time)
+        ax.set_title(f"{chr(65 + k)}: {MODE_TITLES.get(mode, mode)}", fontsize=10, y=1.0)
         if k // ncol == nrow - 1:
             ax.set_xlabel("push onset (% of gait cycle after right heel contact)")
         if k % ncol == 0:

@@ -185,10 +185,11 @@ def _run_attrs(sw, cases, final, info: dict, fp: str) -> dict:
     }
 
 
-def build(sw, st, cases, final, info: dict, fp: str):
-    """The results Dataset of a finished sweep (host arrays in, xarray out). A shard's cases
-    (``cases.grid_index``) fill their places of the grid and ``in_shard``."""
-    xr = _xr()
+def contents(sw, st, cases, final, info: dict, fp: str) -> dict:
+    """What the results Dataset of a finished sweep holds, as plain data (numpy arrays, lists, numbers,
+    strings; no xarray): ``data`` (name: (dims, values, attrs)), ``coords`` and ``attrs``. A shard's cases
+    (``cases.grid_index``) fill their places of the grid and ``in_shard``. :func:`dataset` makes the
+    Dataset of it (in this process or in the writer process, ``io.writer``)."""
     spec = sw.spec
     coords = {"config": sw.config_names(), "mode": list(spec.modes), "timing_pct": list(spec.timing_pct),
               "magnitude_N": list(spec.magnitude_N), "contact": np.arange(TALLY_CONTACTS)}
@@ -196,12 +197,25 @@ def build(sw, st, cases, final, info: dict, fp: str):
         coords[a.key] = list(a.values)
     data = _case_variables(sw, st, cases, final)
     data.update(_steady_variables(sw, st, cases, final, coords))
-    ds = xr.Dataset({k: xr.Variable(d, v, attrs=a) for k, (d, v, a) in data.items()}, coords=coords)
-    ds.attrs.update(_versions())
-    ds.attrs.update(_run_attrs(sw, cases, final, info, fp))
+    attrs = dict(_versions())
+    attrs.update(_run_attrs(sw, cases, final, info, fp))
     for i, d in enumerate(sw.config_dicts):
-        ds.attrs[f"config_toml_{i}"] = config_mod.dumps_toml(d)
+        attrs[f"config_toml_{i}"] = config_mod.dumps_toml(d)
+    return {"data": data, "coords": coords, "attrs": attrs}
+
+
+def dataset(c: dict):
+    """The ``xarray.Dataset`` of :func:`contents`' ``c``."""
+    xr = _xr()
+    ds = xr.Dataset({k: xr.Variable(d, v, attrs=a) for k, (d, v, a) in c["data"].items()}, coords=c["coords"])
+    ds.attrs.update(c["attrs"])
     return ds
+
+
+def build(sw, st, cases, final, info: dict, fp: str):
+    """The results Dataset of a finished sweep (host arrays in, xarray out): :func:`dataset` of
+    :func:`contents`."""
+    return dataset(contents(sw, st, cases, final, info, fp))
 
 
 def _nc3_safe(attrs: dict) -> dict:

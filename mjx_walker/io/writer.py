@@ -1,0 +1,141 @@
+"""A sweep's results written by a second process: ``results.nc``, ``boundaries.csv`` and ``fig5.png``.
+
+Writing needs xarray (with pandas) and matplotlib. Imported by the sweep's own process they cost it a
+second or more of the host's time (0.5 s and 0.8 s on an H200 host), and a thread does not hide them:
+the import holds the interpreter lock, so the sweep's host work beside it (batches, transfers, each
+chunk's bookkeeping) slows by about as much. A writer process imports them on another core while the
+sweep runs; the sweep hands it the results' contents (``results.contents``: numpy arrays, coordinates,
+attributes) when it has them, and waits for the files.
+
+:class:`Writer` starts the process (``python -m mjx_walker.io.writer``, on the CPU: it never touches a
+GPU); :meth:`Writer.write` sends one job and returns what each part took. If the process failed to
+start, died or reports an error, the files are written in the calling process instead (a warning says
+why): finished results are never lost to the writer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import select
+import subprocess
+import tempfile
+import sys
+import time
+import warnings
+from pathlib import Path
+
+READY = b"ready "
+READY_TIMEOUT_S = 300.0
+"""How long :meth:`Writer.write` waits for the process's imports (a hung process is then given up)."""
+
+
+def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[object, dict]:
+    """The results Dataset of ``contents`` saved as ``out/name``, and with ``derived`` the files drawn from
+    it (``plots.write_derived``). Returns ``(ds, seconds)`` (``build``, ``save``, ``boundaries``, ``plot``)."""
+    from mjx_walker.io import plots, results
+
+    t0 = time.perf_counter()
+    ds = results.dataset(contents)
+    t1 = time.perf_counter()
+    results.save(ds, out / name)
+    t2 = time.perf_counter()
+    more = plots.write_derived(ds, out) if derived else {"boundaries": 0.0, "plot": 0.0}
+    return ds, {"build": t1 - t0, "save": t2 - t1, **more}
+
+
+class Writer:
+    """The writer process, started now; :meth:`write` once, or :meth:`close` (a context manager closes it)."""
+
+    def __init__(self, command: list[str] | None = None):
+        """``command``: the process to start (default: this module's :func:`_main`, the same Python)."""
+        self.started = time.time()
+        self.ready_at = None
+        env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+        self.err = tempfile.TemporaryFile()  # (a pipe nobody reads could fill and block the process)
+        try:
+            self.proc = subprocess.Popen(command or [sys.executable, "-m", "mjx_walker.io.writer"], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=self.err, env=env)
+        except OSError as e:
+            self.proc, self.why = None, f"{type(e).__name__}: {e}"
+
+    def write(self, contents: dict, out: Path, name: str, derived: bool) -> dict:
+        """Write the run's files (see :func:`write_files`) in the writer process, waiting for them; returns
+        the seconds each part took, ``wait`` (for the writer's imports) and ``where`` ("process" or, when
+        the process failed, "inline": written here after a warning)."""
+        t0 = time.perf_counter()
+        why = getattr(self, "why", None)
+        if self.proc is not None:
+            try:
+                ready, _, _ = select.select([self.proc.stdout], [], [], READY_TIMEOUT_S)
+                line = self.proc.stdout.readline() if ready else b""  # its imports done
+                if not line.startswith(READY):
+                    raise RuntimeError("the writer process did not start")
+                self.ready_at = float(line[len(READY):])  # (time.time() when its imports were done)
+                t_ready = time.perf_counter()
+                pickle.dump({"contents": contents, "out": str(out), "name": name, "derived": derived},
+                            self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                self.proc.stdin.close()
+                reply = self.proc.stdout.read()
+                rc = self.proc.wait()
+                if rc != 0:
+                    raise RuntimeError(f"exit status {rc}")
+                seconds = json.loads(reply)
+                return dict(seconds, wait=t_ready - t0, where="process")
+            except Exception as e:  # noqa: BLE001 - the files are written here instead
+                err = self._stderr()
+                why = f"{type(e).__name__}: {e}" + (f"; its stderr: {err}" if err else "")
+                self.close()
+        warnings.warn(f"the results' writer process failed ({why}); writing them in this process",
+                      RuntimeWarning, stacklevel=2)
+        _, seconds = write_files(contents, out, name, derived)
+        return dict(seconds, wait=time.perf_counter() - t0 - sum(seconds.values()), where="inline")
+
+    def _stderr(self) -> str:
+        try:
+            if self.proc.poll() is None:
+                self.proc.kill()
+            self.proc.wait(timeout=5)
+            self.err.seek(0)
+            return self.err.read().decode(errors="replace")[-2000:].strip()
+        except Exception:  # noqa: BLE001
+            return ""
+
+    def close(self) -> None:
+        """Stop the process if it still runs (a sweep that ended without writing)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        for f in (getattr(self.proc, "stdin", None), getattr(self.proc, "stdout", None), self.err):
+            try:
+                if f is not None:
+                    f.close()
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _main() -> int:
+    """The writer process: import, say ready, read one pickled job from stdin, write, reply with timings."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mjx_walker.io import plots, results  # noqa: F401 - imported before the job comes
+
+    sys.stdout.buffer.write(READY + f"{time.time()!r}\n".encode())
+    sys.stdout.buffer.flush()
+    job = pickle.load(sys.stdin.buffer)
+    _, seconds = write_files(job["contents"], Path(job["out"]), job["name"], job["derived"])
+    sys.stdout.buffer.write(json.dumps(seconds).encode())
+    sys.stdout.buffer.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
