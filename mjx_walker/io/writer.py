@@ -128,12 +128,14 @@ def _main() -> int:
     matplotlib.use("Agg")
     from mjx_walker.io import plots, results  # noqa: F401 - imported before the job comes
 
-    sys.stdout.buffer.write(READY + f"{time.time()!r}\n".encode())
-    sys.stdout.buffer.flush()
+    reply = sys.stdout.buffer
+    sys.stdout = sys.stderr  # (anything printed while writing must not mix with the reply)
+    reply.write(READY + f"{time.time()!r}\n".encode())
+    reply.flush()
     job = pickle.load(sys.stdin.buffer)
     _, seconds = write_files(job["contents"], Path(job["out"]), job["name"], job["derived"])
-    sys.stdout.buffer.write(json.dumps(seconds).encode())
-    sys.stdout.buffer.flush()
+    reply.write(json.dumps(seconds).encode())
+    reply.flush()
     return 0
 
 
