@@ -286,10 +286,11 @@ def test_fused_kernel_lowers_to_one_triton_kernel_for_cuda():
     assert r["dtype"] == "float32"
     assert r["calls"] == ["__gpu$xla.gpu.triton"] and r["grid"] == ["2"] and r["warps"] == ["4"]
     assert r["loop"]
-    # one load per packed block (parameters and state, floats and integers; Pallas's store of a block reads
-    # it first, a load Triton drops) and one store per output block (state and records): with a load or
-    # store per row, Triton's coalescing pass took minutes (more than 440 s on an H100 host)
-    assert r["modules"] == 1 and r["loads"] == 4 + r["stores"] and r["stores"] == 4
+    # one load of the one packed block (parameters and state, floats and integers; Pallas's store of a block
+    # reads it first, a load Triton drops) and one store per output block (the state, the records): with a
+    # load or store per row, Triton's coalescing pass took minutes (more than 440 s on an H100 host), and
+    # its time grows with every load and store
+    assert r["modules"] == 1 and r["loads"] == 1 + r["stores"] and r["stores"] == 2
     assert r["libdevice_sin"] == 0  # float32 sines as the branch-free polynomial
 
 

@@ -6,18 +6,20 @@ launch, about 100 us a step whatever the batch. Here the same one-case step (``c
 the equations of ``model``) becomes the body of one kernel:
 
 - the batch is laid out as structure of arrays: every scalar of every state and parameter leaf is a
-  row of a (rows, cases) array, floats in one, integers and flags (as int32) in another;
-- one program runs a block of ``block`` cases; it reads each packed block (parameters and state, floats
-  and integers) with one load and splits it into rows in registers, steps ``chunk_steps`` times in a
-  loop inside the kernel (``lanes``: the step's jaxpr interpreted on (block,) vectors, so every quantity
-  is one register per thread), and writes the state back with one store (a load or store per row made
-  Triton's compile take many minutes: :func:`_split_rows`);
+  row of one (rows, cases) array of integers as wide as the floats (:func:`_container`: int32 for
+  float32), the state's float rows, its integer and flag rows, then the parameters' float and integer
+  rows; a float row holds the float's bits (a bitcast, both ways), an integer row its value;
+- one program runs a block of ``block`` cases; it reads its block with one load, splits it into rows in
+  registers (the float rows bitcast back), steps ``chunk_steps`` times in a loop inside the kernel
+  (``lanes``: the step's jaxpr interpreted on (block,) vectors, so every quantity is one register per
+  thread), and writes the state (and snapshots; not the parameters) back with one store of one block:
+  Triton's compile time grows with the number of loads and stores (:func:`_split_rows` says why);
 - the parameters are read once and carried through the loop (:func:`_opaque` says why it must look
   changed to the compiler);
 - a block whose cases have all ended stops stepping (the step freezes an ended case, so stopping is
   exact); the engine's compaction between chunks drops ended cases as with the XLA backend;
 - with a recorder, the recorded pytree is computed in the kernel every ``every`` steps and written to
-  a (rows, samples, cases) output.
+  one (rows, samples, cases) output, packed as the state (one store a sample, in the sample loop).
 
 The chunk has ``make_chunk``'s signature and results, so the engine (rollout, compaction, checkpoints,
 snapshots) is the same for both backends. On a CPU the kernel runs in Pallas's interpret mode (tests;
@@ -76,13 +78,46 @@ def _padded_rows(n: int) -> int:
     return 1 << max(0, math.ceil(math.log2(max(n, 1))))
 
 
-def _pack(leaves, layout, rows, kind, dtype, blk, nblocks, n):
-    """(nblocks, rows, blk) of the leaves of ``kind``: block j holds cases j*blk.. as lanes, every scalar
-    of a leaf a row; the last case repeated into the padding lanes. (A block's strides do not depend on
-    the number of blocks, so one compiled kernel serves every batch size of a block size.)"""
+def _container(fdt):
+    """The dtype of the packed blocks: the integer as wide as the floats ``fdt`` (int32 for float32).
+
+    Why integers: a float row goes in as its bits (a bitcast, exact whatever the value) and an integer
+    row as its value (int32 into int64 is exact), whereas small integers stored as float32 bits would be
+    denormals, which the GPU may flush to zero."""
+    size = np.dtype(fdt).itemsize
+    if size not in (4, 8):
+        raise ValueError(f"{np.dtype(fdt)} floats: the fused kernel packs float32 or float64")
+    return jnp.dtype(jnp.int32 if size == 4 else jnp.int64)
+
+
+def _to_container(x, cdt):
+    """``x`` (floats of the container's width, or integers) as the container dtype ``cdt``: a float's bits,
+    an integer's value."""
+    if jnp.issubdtype(x.dtype, jnp.floating):
+        return jax.lax.bitcast_convert_type(x, cdt)
+    return x if x.dtype == cdt else x.astype(cdt)
+
+
+def _from_container(x, dtype):
+    """The inverse of :func:`_to_container`: ``x`` (the container dtype) as ``dtype`` (the row's kind's)."""
+    if jnp.issubdtype(dtype, jnp.floating):
+        return jax.lax.bitcast_convert_type(x, dtype)
+    return x if x.dtype == dtype else x.astype(dtype)
+
+
+def _segment(leaves, layout, kind, dtype, n):
+    """(n, rows of ``kind``) of the batched leaves of ``kind``, every scalar of a leaf a column, as ``dtype``."""
     parts = [x.reshape(n, -1).astype(dtype) for x, lf in zip(leaves, layout) if lf.kind == kind and lf.size]
-    a = jnp.concatenate(parts, axis=1) if parts else jnp.zeros((n, 0), dtype)
-    a = jnp.pad(a, ((0, 0), (0, _padded_rows(rows) - a.shape[1])))
+    return jnp.concatenate(parts, axis=1) if parts else jnp.zeros((n, 0), dtype)
+
+
+def _pack(segments, cdt, blk, nblocks, n):
+    """(nblocks, rows, blk) of the (n, k) ``segments``, one after another as rows of the container dtype
+    ``cdt`` (rows padded to a power of two): block j holds cases j*blk.. as lanes; the last case repeated
+    into the padding lanes. (A block's strides do not depend on the number of blocks, so one compiled
+    kernel serves every batch size of a block size.)"""
+    a = jnp.concatenate([_to_container(x, cdt) for x in segments], axis=1)
+    a = jnp.pad(a, ((0, 0), (0, _padded_rows(a.shape[1]) - a.shape[1])))
     a = jnp.pad(a, ((0, nblocks * blk - n), (0, 0)), mode="edge")
     return jnp.transpose(a.reshape(nblocks, blk, -1), (0, 2, 1))
 
@@ -93,18 +128,29 @@ def _rows_of(a, n):
     return jnp.transpose(a, (1, 0, 2)).reshape(rows, nb * blk)[:, :n]
 
 
-def _unpack(packed: dict, layout, n):
-    rows = {k: _rows_of(v, n) for k, v in packed.items()}
+def _kinds(a, rows: dict, fdt) -> dict:
+    """``{"f": float rows, "i": integer rows}`` of the container rows ``a`` (rows first) holding ``rows["f"]``
+    float rows and then ``rows["i"]`` integer rows (any further rows: padding)."""
+    nf, ni = rows["f"], rows["i"]
+    return {"f": _from_container(a[:nf], fdt), "i": _from_container(a[nf:nf + ni], INT)}
+
+
+def _unpack(rows: dict, layout, n):
+    """The batched leaves from ``{kind: (rows, n)}``."""
     return [rows[lf.kind][lf.row:lf.row + lf.size].T.reshape((n,) + lf.shape).astype(lf.dtype) for lf in layout]
 
 
 def _split_rows(x) -> list:
     """The rows of a (rows, block) value as (block,) vectors (``rows`` a power of two).
 
-    Why whole blocks: one load of the block and a split in registers, not one load per row. Triton's
-    coalescing pass walks, for every memory operation, the slice of operations connected to it; with a
-    load per row (hundreds) each walk spans the kernel and the compile takes many minutes. The split
-    runs once per launch, outside the step loop."""
+    Why one block, loaded once (and one block stored once): Triton's coalescing pass walks, for every
+    load and store of a tensor of pointers, the slice of operations connected to it, and with the step
+    loop in that slice each walk spans the whole kernel: the compile time grows with the number of loads
+    and stores times the kernel's size squared. So the kernel reads one block (the state's and the
+    parameters' rows, floats and integers, in one integer container: :func:`_container`) with one load
+    and splits it into rows in registers, and writes the state with one store of one block; with a
+    load per row (hundreds) the compile took many minutes. The split runs once per launch, outside the
+    step loop."""
     rows, blk = x.shape
     if rows == 1:
         return [x.reshape(blk)]
@@ -124,6 +170,13 @@ def _join_rows(rows: list):
         half = len(level) // 2
         level = [jnp.stack([level[i], level[i + half]], axis=-1) for i in range(half)]
     return jnp.transpose(level[0].reshape(blk, n), (1, 0))
+
+
+def _container_rows(rows: dict, cdt, blk) -> list:
+    """``rows`` (kind -> list of (block,) vectors) as one list of container rows, float rows then integer rows,
+    zero rows added up to a power of two (:func:`_join_rows`'s input)."""
+    out = [_to_container(v, cdt) for k in "fi" for v in rows[k]]
+    return out + [jnp.zeros((blk,), cdt)] * (_padded_rows(len(out)) - len(out))
 
 
 def _arrays(rows: dict, layout) -> list[np.ndarray]:
@@ -238,6 +291,7 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         p_leaves = [x for i, x in enumerate(all_p) if i not in fixed]  # the leaves loaded as data
         c_leaves, c_tree = jax.tree_util.tree_flatten(carry_in)
         fdt = next((x.dtype for x in c_leaves if jnp.issubdtype(x.dtype, jnp.floating)), jnp.float32)
+        cdt = _container(fdt)
         p_lay, p_rows = _layout(p_leaves)
         c_lay, c_rows = _layout(c_leaves)
         n_s = len(jax.tree_util.tree_leaves(s))
@@ -251,12 +305,21 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
 
         gpu = jax.devices()[0].platform == "gpu" if interpret is None else not interpret
 
-        def kernel(pf, pi, cf, ci, *outs):
-            of, oi = outs[0], outs[1]
-            crows = {"f": _split_rows(cf[...]), "i": _split_rows(ci[...])}
+        n_c = c_rows["f"] + c_rows["i"]  # the state's rows, then the parameters' (module doc)
+
+        def kernel(x, *outs):
+            rows = _split_rows(x[...])  # the one load: the block of the state and the parameters
+
+            def kinds(at, count):
+                """The ``count["f"]`` float rows from row ``at``, then the ``count["i"]`` integer rows."""
+                f, i = rows[at:at + count["f"]], rows[at + count["f"]:at + count["f"] + count["i"]]
+                return {"f": [_from_container(v, fdt) for v in f], "i": [_from_container(v, INT) for v in i]}
+
+            crows = kinds(0, c_rows)
             state = _flat(_arrays(crows, c_lay), c_lay, blk)
             # the parameters: read once, carried through the loops as (rows of f, rows of i)
-            pcarry = (tuple(_split_rows(pf[...])[:p_rows["f"]]), tuple(_split_rows(pi[...])[:p_rows["i"]]))
+            prows = kinds(n_c, p_rows)
+            pcarry = (tuple(prows["f"]), tuple(prows["i"]))
             keep = (lambda pc: pc) if not gpu else (lambda pc: jax.tree_util.tree_map(_opaque, pc))
 
             def p_arrays(pc):
@@ -287,50 +350,49 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
             if recorder is None:
                 state, _ = steps(chunk_steps, state, pcarry)
             else:
-                rrefs = {"f": outs[2], "i": outs[3]}
-                rec_pad = {k: [jnp.zeros((blk,), rrefs[k].dtype)] * rrefs[k].shape[0] for k in "fi"}
+                rec_pad = {"f": [jnp.zeros((blk,), fdt)] * rec_rows["f"], "i": [jnp.zeros((blk,), INT)] * rec_rows["i"]}
 
                 def sample(j, c):
                     flat, pc = steps(recorder.every, c[0], c[1])
                     s_arr = _unflat(list(flat), c_lay)[:n_s]
                     rec = lanes.run(rec_closed, p_arrays(pc) + s_arr, blk, poly_math)
                     rows = _into_rows(rec_pad, _flat(rec, rec_lay, blk), rec_lay)
-                    for k in "fi":
-                        rrefs[k][:, j, :] = _join_rows(rows[k])
+                    outs[1][:, j, :] = _join_rows(_container_rows(rows, cdt, blk))  # the sample's one store
                     return tuple(flat), keep(pc)
 
                 state = jax.lax.fori_loop(0, samples, sample, (tuple(state), pcarry))[0]
-            rows = _into_rows(crows, list(state), c_lay)
-            of[...] = _join_rows(rows["f"])
-            oi[...] = _join_rows(rows["i"])
+            # the one store: the state's rows (not the parameters'), as they were loaded
+            outs[0][...] = _join_rows(_container_rows(_into_rows(crows, list(state), c_lay), cdt, blk))
 
-        packed_p = {k: _pack(p_leaves, p_lay, p_rows[k], k, fdt if k == "f" else INT, blk, nblocks, n) for k in "fi"}
-        packed_c = {k: _pack(c_leaves, c_lay, c_rows[k], k, fdt if k == "f" else INT, blk, nblocks, n) for k in "fi"}
-        spec = lambda a: pl.BlockSpec((None, a.shape[1], blk), lambda j: (j, 0, 0))
-        out_shape = [jax.ShapeDtypeStruct(packed_c[k].shape, packed_c[k].dtype) for k in "fi"]
-        out_specs = [spec(packed_c[k]) for k in "fi"]
+        seg = lambda leaves, lay, k: _segment(leaves, lay, k, fdt if k == "f" else INT, n)
+        packed = _pack([seg(c_leaves, c_lay, "f"), seg(c_leaves, c_lay, "i"), seg(p_leaves, p_lay, "f"),
+                        seg(p_leaves, p_lay, "i")], cdt, blk, nblocks, n)
+        spec = lambda rows: pl.BlockSpec((None, rows, blk), lambda j: (j, 0, 0))
+        # the output holds the state's rows only, so it is shorter than the input: no aliasing
+        out_shape = [jax.ShapeDtypeStruct((nblocks, _padded_rows(n_c), blk), cdt)]
+        out_specs = [spec(_padded_rows(n_c))]
         if recorder is not None:
-            for k in "fi":
-                shape = (nblocks, _padded_rows(rec_rows[k]), _padded_rows(samples), blk)  # power-of-two blocks
-                out_shape.append(jax.ShapeDtypeStruct(shape, fdt if k == "f" else INT))
-                out_specs.append(pl.BlockSpec((None, shape[1], shape[2], blk), lambda j: (j, 0, 0, 0)))
+            # power-of-two blocks: the records' float rows, then their integer rows
+            shape = (nblocks, _padded_rows(rec_rows["f"] + rec_rows["i"]), _padded_rows(samples), blk)
+            out_shape.append(jax.ShapeDtypeStruct(shape, cdt))
+            out_specs.append(pl.BlockSpec((None, shape[1], shape[2], blk), lambda j: (j, 0, 0, 0)))
         kw = {}
         if gpu:
             from jax.experimental.pallas import triton as pltriton
             kw["compiler_params"] = pltriton.CompilerParams(num_warps=max(1, blk // 32), num_stages=1)
         call = pl.pallas_call(kernel, out_shape=tuple(out_shape), grid=(nblocks,),
-                              in_specs=[spec(packed_p["f"]), spec(packed_p["i"]), spec(packed_c["f"]),
-                                        spec(packed_c["i"])],
-                              out_specs=tuple(out_specs), input_output_aliases={2: 0, 3: 1},
+                              in_specs=[spec(packed.shape[1])], out_specs=tuple(out_specs),
                               interpret=not gpu, **kw)
-        res = call(packed_p["f"], packed_p["i"], packed_c["f"], packed_c["i"])
-        s_new, snap_new = jax.tree_util.tree_unflatten(c_tree, _unpack({"f": res[0], "i": res[1]}, c_lay, n))
+        res = call(packed)
+        s_new, snap_new = jax.tree_util.tree_unflatten(c_tree, _unpack(_kinds(_rows_of(res[0], n), c_rows, fdt),
+                                                                        c_lay, n))
         records = None
         if recorder is not None:
             rec = []
+            r = _kinds(jnp.transpose(res[1], (1, 0, 2, 3)), rec_rows, fdt)  # kind -> (rows, nblocks, samples, blk)
             for lf in rec_lay:
-                a = {"f": res[2], "i": res[3]}[lf.kind][:, lf.row:lf.row + lf.size, :samples]  # (nblocks, size, samples, blk)
-                a = jnp.transpose(a, (0, 3, 2, 1)).reshape(nblocks * blk, samples, lf.size)[:n]
+                a = r[lf.kind][lf.row:lf.row + lf.size, :, :samples]  # (size, nblocks, samples, blk)
+                a = jnp.transpose(a, (1, 3, 2, 0)).reshape(nblocks * blk, samples, lf.size)[:n]
                 a = a.reshape((n, samples) + lf.shape)
                 rec.append(a.astype(lf.dtype))
             records = jax.tree_util.tree_unflatten(rec_tree, rec)
