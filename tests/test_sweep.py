@@ -608,3 +608,15 @@ def test_a_sweep_written_by_the_writer_process_equals_one_written_here(smoke, tm
     for v in ds.data_vars:
         np.testing.assert_array_equal(ds2[v].values, ds[v].values, err_msg=v)
     assert (tmp_path / "run" / "fig5.png").is_file() and not (tmp_path / "run" / "checkpoint.npz").exists()
+
+
+def test_the_writer_process_imports_neither_jax_nor_mujoco():
+    """What the writer process imports (results, plots, limits) stays free of jax and MuJoCo: that is what
+    lets it start in about a second beside the sweep."""
+    import subprocess
+
+    code = ("import sys, matplotlib; matplotlib.use('Agg'); import mjx_walker.io.writer as w, mjx_walker.io.plots, "
+            "mjx_walker.io.results; w._warm_up(); print(sorted(m for m in ('jax', 'jaxlib', 'mujoco') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"

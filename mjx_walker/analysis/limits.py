@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 
-from mjx_walker.model.state import Outcome
+from mjx_walker.model.codes import Outcome
 
 DIRECTIONS = ("backward", "forward")
 

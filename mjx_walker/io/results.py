@@ -35,15 +35,13 @@ import json
 import platform
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from mjx_walker import __version__
 from mjx_walker.config import walker_config as config_mod
 from mjx_walker.config.outputs import atomic_write
 from mjx_walker.config.walker_config import ConfigError
-from mjx_walker.engine import program_store
-from mjx_walker.model.state import NO_STEP, Outcome, TALLY_CONTACTS
+from mjx_walker.model.codes import NO_STEP, Outcome, TALLY_CONTACTS
 from mjx_walker.analysis.limits import boundaries  # noqa: F401 (part of this module's API)
 
 OUTCOME_MEANINGS = "survived fell unstable stalled"
@@ -59,6 +57,7 @@ def _xr():
 
 
 def _versions() -> dict:
+    import jax
     import mujoco
 
     return {"mjx_walker_version": __version__, "jax_version": jax.__version__, "mujoco_version": mujoco.__version__,
@@ -147,6 +146,9 @@ def _steady_variables(sw, st, cases, final, coords: dict) -> dict:
 
 def _run_attrs(sw, cases, final, info: dict, fp: str) -> dict:
     """The run's attributes: what ran (sweep, configs, device, dtype) and how long each part took."""
+    import jax
+
+    from mjx_walker.engine import program_store
     spec, dt, n = sw.spec, sw.dt, cases.n_grid
     run_s = float(info.get("run_s", np.nan))
     steps_c = int(info.get("steps_computed", 0))

@@ -121,12 +121,39 @@ class Writer:
         self.close()
 
 
+def _warm_up() -> None:
+    """Make, save and draw something small: the first Dataset built and saved in a process pays for
+    xarray's and pandas' lazy imports and caches (0.3 s and 0.1 s of a fig5's writing), which the writer
+    pays while the sweep still runs."""
+    import io
+
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from mjx_walker.io import results
+
+    c = {"data": {"a": (("config", "mode"), np.zeros((1, 2), np.int8), {"units": "s"}),
+                  "b": (("config", "mode", "contact"), np.full((1, 2, 3), np.nan), {})},
+         "coords": {"config": ["warm-up"], "mode": ["none", "both"], "contact": np.arange(3)},
+         "attrs": {"title": "warm-up", "cases": 2, "wall_s": 0.5}}
+    with tempfile.TemporaryDirectory() as d:
+        results.save(results.dataset(c), Path(d) / "warm-up.nc")
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.plot([0, 1], [0, 1])
+    ax.set_title("warm-up", y=1.0)
+    fig.savefig(io.BytesIO(), format="png", dpi=50)
+    plt.close(fig)
+
+
 def _main() -> int:
-    """The writer process: import, say ready, read one pickled job from stdin, write, reply with timings."""
+    """The writer process: import, warm up, say ready, read one pickled job from stdin, write, reply with
+    timings. It never imports jax (nothing it writes needs it), so it starts in about a second."""
     import matplotlib
 
     matplotlib.use("Agg")
     from mjx_walker.io import plots, results  # noqa: F401 - imported before the job comes
+
+    _warm_up()
 
     reply = sys.stdout.buffer
     sys.stdout = sys.stderr  # (anything printed while writing must not mix with the reply)
