@@ -401,6 +401,7 @@ def _bench(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    args.writer = _early_writer(args)
     try:
         _check_multihost(args)
         _cpu_devices(start=lambda: _distributed(args))
@@ -417,6 +418,20 @@ def main(argv: list[str] | None = None) -> int:
     except _shard_failed() as exc:
         print(f"mjx-walker: error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if getattr(args, "writer", None) is not None:  # not handed to a sweep (it failed before it started)
+            args.writer.close()
+
+
+def _early_writer(args):
+    """A sweep's writer process (``io.writer``), started before anything else where the sweep will probably
+    run on a GPU: its imports (xarray, matplotlib) then run beside this process's own and the device's
+    start-up. ``sweep.run`` closes it, used or not (on a CPU, or ``engine.writer = "inline"``)."""
+    if args.command != "sweep" or getattr(args, "coordinator", None):
+        return None
+    from mjx_walker.io import writer
+
+    return writer.Writer() if writer.likely_gpu() else None
 
 
 def _shard_failed():
@@ -447,8 +462,9 @@ def _sweep(args) -> int:
         attrs = dict(shards.run_distributed(sw, args.out, args.process_id, args.num_processes, resume=args.resume,
                                             progress_bar=not args.quiet, log=_log).attrs)
     else:  # (the files written, not read back: the summary is the results' attributes)
+        early, args.writer = args.writer, None
         attrs = sweep.run(sw, args.out, resume=args.resume, progress_bar=not args.quiet, log=_log, shard=args.shard,
-                          dataset=False)
+                          dataset=False, writer=early)
     _summary(attrs, sweep.shard_folder(args.out, args.shard) if args.shard else args.out)
     return 0
 

@@ -620,3 +620,29 @@ def test_the_writer_process_imports_neither_jax_nor_mujoco():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "[]"
+
+
+def test_a_writer_handed_to_a_run_is_closed_used_or_not(smoke, tmp_path):
+    """The command line starts the writer process at its own start; a run that does not need it (here:
+    one finished already, resumed: nothing simulated, nothing written by it) still ends it."""
+    from mjx_walker.io import writer
+
+    sw, out, ds = smoke
+    w = writer.Writer()
+    again = sweep.run(sw, out, resume=True, progress_bar=False, writer=w)
+    assert w.proc.poll() is not None  # ended
+    np.testing.assert_array_equal(again["outcome"].values, ds["outcome"].values)
+
+
+def test_a_gpu_is_guessed_from_jax_platforms_and_the_installed_plugins(monkeypatch):
+    from mjx_walker.io import writer
+
+    monkeypatch.setattr(writer, "GPU_PLUGINS", ("json",))  # a module every Python has, standing in for a plugin
+    monkeypatch.delenv("JAX_PLATFORMS", raising=False)
+    assert writer.likely_gpu()
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    assert not writer.likely_gpu()
+    monkeypatch.setenv("JAX_PLATFORMS", "cuda,cpu")
+    assert writer.likely_gpu()
+    monkeypatch.setattr(writer, "GPU_PLUGINS", ("no_such_plugin_here",))
+    assert not writer.likely_gpu()

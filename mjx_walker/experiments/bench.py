@@ -69,12 +69,13 @@ def raw_row(cfg, batch: int, seconds: float, unroll: int = 1) -> dict:
             "contact_damping": cfg.sim.contact_damping, "dynamics": cfg.sim.dynamics, "backend": w.backend, "unroll": unroll, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
-def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=()) -> dict:
-    """The ``mjx-sweep`` row: the loaded sweep ``sw`` (file ``name``, ``--sweep-set`` ``overrides``) run end to end."""
+def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=(), writer=None) -> dict:
+    """The ``mjx-sweep`` row: the loaded sweep ``sw`` (file ``name``, ``--sweep-set`` ``overrides``) run end to end.
+    ``writer``: its writer process, started with the command (as ``mjx-walker sweep`` starts it)."""
     from mjx_walker.experiments import sweep
 
     t0 = time.perf_counter()
-    a = sweep.run(sw, out_dir, progress_bar=False, log=log, dataset=False)  # (its files written, not read back)
+    a = sweep.run(sw, out_dir, progress_bar=False, log=log, dataset=False, writer=writer)  # (files not read back)
     wall = time.perf_counter() - t0
     compile_s = float(a["compile_s"])
     steady_compile_s = float(a.get("steady_compile_s", float("nan")))  # NaN: steady states resumed from a file
@@ -257,6 +258,19 @@ def main(args) -> list[dict]:
     from mjx_walker.config.outputs import check_file_target
 
     check_file_target(out)
+    writer = None
+    if args.sweep:  # the sweep row's writer process starts with the command, as `mjx-walker sweep` starts it
+        from mjx_walker.io import writer as writer_mod
+
+        writer = writer_mod.Writer() if writer_mod.likely_gpu() else None
+    try:
+        return _main(args, out, writer)
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+def _main(args, out: Path, writer) -> list[dict]:
     overrides = dict(config_mod.parse_override(t) for t in getattr(args, "set", []))
     cfg = config_mod.load_config(None, overrides)
     sweep_set = tuple(getattr(args, "sweep_set", None) or ())
@@ -304,7 +318,7 @@ def main(args) -> list[dict]:
     run_dir = None
     if sw is not None:
         run_dir = Path(args.sweep_out) if getattr(args, "sweep_out", None) else Path(tempfile.mkdtemp(prefix="bench-sweep-"))
-        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set))
+        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set, writer))
         log(table(rows[-1:]))
         save()
     if getattr(args, "calibrate", None):

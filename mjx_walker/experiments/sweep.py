@@ -771,10 +771,12 @@ def _use_writer(sw: Sweep) -> bool:
 
 
 def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, log=None,
-        interrupt_after_chunks: int | None = None, shard: tuple[int, int] | None = None, dataset: bool = True):
+        interrupt_after_chunks: int | None = None, shard: tuple[int, int] | None = None, dataset: bool = True,
+        writer=None):
     """Run (or resume) a sweep into ``out_dir``; returns the results as an ``xarray.Dataset`` (with
     ``dataset=False``: only its attributes, a dict, without reading the files back: what the command
-    line prints).
+    line prints). ``writer``: an ``io.writer.Writer`` started ahead (the command line starts it with the
+    process, so that its imports are done by the time the results are); the run closes it, used or not.
 
     ``shard=(K, N)``: only shard K of N (:func:`shard_cases`: every steady state and control, every
     N-th pushed case), into ``out_dir/shard-K-of-N`` (its own checkpoint and ``resume``), written as
@@ -783,6 +785,15 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
     a different sweep and ``resume`` is not set (or the shard is not one of this sweep's), and
     :class:`mjx_walker.engine.RolloutInterrupted` after saving progress when interrupted.
     """
+    with contextlib.ExitStack() as owned:  # a writer handed in is closed when the run ends, used or not
+        if writer is not None:
+            owned.enter_context(writer)
+        return _run(sw, out_dir, resume, progress_bar, log, interrupt_after_chunks, shard, dataset, writer)
+
+
+def _run(sw: Sweep, out_dir, resume: bool, progress_bar: bool, log, interrupt_after_chunks, shard, dataset: bool,
+         given):
+    """:func:`run`'s work (``given``: the writer handed in, or None)."""
     from mjx_walker.io import results
 
     log = log or (lambda msg: None)
@@ -792,6 +803,7 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
         out, run_fp, name = outputs.prepare_dir(shard_folder(out_dir, shard)), shard_fingerprint(fp, shard), SHARD_FILE
     else:
         out, run_fp, name = outputs.prepare_dir(out_dir), fp, "results.nc"
+    writer = None
     ds = _finished(out, run_fp, resume, log, name)
     if ds is not None:
         if shard is None:
@@ -799,15 +811,18 @@ def run(sw: Sweep, out_dir: str | Path, resume: bool = False, progress_bar: bool
 
             plots.write_derived(ds, out)
         return ds if dataset else dict(ds.attrs)
+    if given is not None and not _use_writer(sw):  # (its process is not needed: it goes now)
+        given.close()
+        given = None
     (out / "sweep.toml").write_text(sw.source)
     (out / "fingerprint").write_text(run_fp + "\n")
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:  # the programs' compile threads and the writer end with the run
-        writer = imports = None
+        imports = None
         if _use_writer(sw):
             from mjx_walker.io.writer import Writer
 
-            writer = stack.enter_context(Writer())
+            writer = given if given is not None else stack.enter_context(Writer())
         else:
             # What writing the results needs (xarray with pandas, matplotlib) is imported from the start, in a
             # thread: it slows this thread's host work beside it (the interpreter lock), but less than it costs.

@@ -31,6 +31,22 @@ READY_TIMEOUT_S = 300.0
 """How long :meth:`Writer.write` waits for the process's imports (a hung process is then given up)."""
 
 
+GPU_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin")
+
+
+def likely_gpu() -> bool:
+    """Whether jax will probably run on a GPU here (one of its GPU plugins is installed and
+    ``JAX_PLATFORMS`` does not leave it out), known without importing jax: where a command starts the
+    writer process at its own start, beside its imports and the device's start-up. A wrong guess costs
+    only a process started for nothing (or started later, by the sweep)."""
+    import importlib.util
+
+    platforms = os.environ.get("JAX_PLATFORMS", "").lower()
+    if platforms and not any(k in platforms for k in ("cuda", "gpu", "rocm")):
+        return False
+    return any(importlib.util.find_spec(name) is not None for name in GPU_PLUGINS)
+
+
 def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[object, dict]:
     """The results Dataset of ``contents`` saved as ``out/name``, and with ``derived`` the files drawn from
     it (``plots.write_derived``). Returns ``(ds, seconds)`` (``build``, ``save``, ``boundaries``, ``plot``)."""
@@ -46,7 +62,8 @@ def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[ob
 
 
 class Writer:
-    """The writer process, started now; :meth:`write` once, or :meth:`close` (a context manager closes it)."""
+    """The writer process, started now; :meth:`write` once, or :meth:`close` (a context manager closes it).
+    A command may start it at its own start (:func:`likely_gpu`) and hand it to ``sweep.run``."""
 
     def __init__(self, command: list[str] | None = None):
         """``command``: the process to start (default: this module's :func:`_main`, the same Python)."""
