@@ -178,9 +178,11 @@ def _main() -> int:
     reply.flush()
     job = pickle.load(sys.stdin.buffer)
     _, seconds = write_files(job["contents"], Path(job["out"]), job["name"], job["derived"])
-    reply.write(json.dumps(seconds).encode())
+    reply.write(json.dumps(seconds).encode() + b"\n")
     reply.flush()
-    return 0
+    # The files are written and closed: exit without the interpreter's teardown (a tenth of a second or more
+    # of unloading modules, which the sweep would wait for).
+    os._exit(0)
 
 
 if __name__ == "__main__":
