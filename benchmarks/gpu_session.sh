@@ -29,6 +29,7 @@ if compgen -G ".whl/*.whl" > /dev/null; then
   # in every process, seconds of a sweep's wall)
   python3 -m pip install -q --no-index --no-deps --no-cache-dir --upgrade --target /tmp/site .whl/*.whl
   export PYTHONPATH=/tmp/site:$PWD
+  python3 -m compileall -q mjx_walker benchmarks > /dev/null  # the package's own bytecode, as pip install leaves it
 fi
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 OUT=${OUT:-$PWD/runs/perf}; W=/tmp/mjx-walker-perf; mkdir -p "$OUT" "$W"

@@ -446,7 +446,8 @@ def _log(msg: str) -> None:
 
 def _summary(a: dict, out) -> None:
     """A finished run's one-line summary, from its results' attributes."""
-    print(json.dumps({"cases": int(a["cases"]), "wall_s": round(float(a["wall_s"]), 2),
+    total = {"total_s": round(float(a["total_s"]), 2)} if "total_s" in a else {}  # (files written too)
+    print(json.dumps({"cases": int(a["cases"]), "wall_s": round(float(a["wall_s"]), 2), **total,
                       "run_s": round(float(a["run_s"]), 2), "compile_s": round(float(a["compile_s"]), 2),
                       "device": a["device"], "dtype": a["dtype"]}))
     print(f"wrote {Path(out).resolve()}")

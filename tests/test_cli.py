@@ -151,6 +151,7 @@ def test_smoke_sweep_through_the_cli_and_plot_redraws_it(tmp_path):
     assert "Failed to import warp" not in r.stdout + r.stderr
     summary = json.loads(r.stdout.splitlines()[0])
     assert summary["cases"] == 12 and summary["dtype"] == "float64"
+    assert summary["total_s"] > summary["wall_s"] > 0  # the files are written after the rollout
     for f in ("results.nc", "boundaries.csv", "fig5.png"):
         assert (out / f).is_file(), f
     (out / "fig5.png").unlink()

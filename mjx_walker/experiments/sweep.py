@@ -838,12 +838,13 @@ def _run(sw: Sweep, out_dir, resume: bool, progress_bar: bool, log, interrupt_af
         c, ds = _cases_and_results(sw, w, st, chunk, out, (fp, run_fp), resume, progress_bar, log,
                                    interrupt_after_chunks, programs, stack, t0, shard, imports or ())
         phases = _write(sw, c, ds, out, name, writer)
+    phases["total_s"] = time.perf_counter() - t0  # the run from its start to its files written
     if writer is not None and writer.ready_at is not None:  # when its imports were done, after its start
         phases["writer_ready_s"] = writer.ready_at - writer.started
     write_phases = json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in phases.items()})
     if ds is None and dataset:
         ds = results.open_results(out / name)
     if ds is None:
-        return dict(c["attrs"], write_phases_s=write_phases)
-    ds.attrs["write_phases_s"] = write_phases  # (in memory only)
+        return dict(c["attrs"], write_phases_s=write_phases, total_s=phases["total_s"])
+    ds.attrs.update(write_phases_s=write_phases, total_s=phases["total_s"])  # (in memory only)
     return ds if dataset else dict(ds.attrs)
