@@ -582,13 +582,19 @@ def test_the_writer_process_writes_what_this_process_writes(smoke, tmp_path):
     assert (tmp_path / "there" / "fig5.png").stat().st_size > 10_000
 
 
-def test_a_failed_writer_process_leaves_the_files_to_this_one(smoke, tmp_path):
-    """A writer that dies before it is ready (here: exits at once, saying why): a warning naming its
-    error, and the files written here all the same."""
+DIES_AT_ONCE = "import sys; sys.stderr.write('no xarray here'); sys.exit(3)"
+DIES_WITH_THE_JOB = ("import sys, time; sys.stdout.buffer.write(b'ready %r\\n' % time.time()); sys.stdout.flush(); "
+                     "sys.stdin.buffer.read(); sys.stderr.write('no xarray here'); sys.exit(4)")
+
+
+@pytest.mark.parametrize("code", [DIES_AT_ONCE, DIES_WITH_THE_JOB], ids=["before-ready", "with-the-job"])
+def test_a_failed_writer_process_leaves_the_files_to_this_one(smoke, tmp_path, code):
+    """A writer that dies before it is ready, or once it has the job (here: exits, saying why): a warning
+    naming its error, and the files written here all the same."""
     from mjx_walker.io import writer
 
     _, _, ds = smoke
-    w = writer.Writer([sys.executable, "-c", "import sys; sys.stderr.write('no xarray here'); sys.exit(3)"])
+    w = writer.Writer([sys.executable, "-c", code])
     with pytest.warns(RuntimeWarning, match="writer process failed.*no xarray here"):
         took = w.write(_contents_of(ds), tmp_path, "results.nc", derived=False)
     assert took["where"] == "inline"

@@ -265,7 +265,7 @@ def run_distributed(sw, out_dir: str | Path, process_id: int, num_processes: int
     _same_sweep(client, k, n, sweep_mod.fingerprint(sw), 300.0)
     err = None
     try:
-        sweep_mod.run(sw, out_dir, resume=resume, progress_bar=progress_bar, log=log, shard=(k, n))
+        sweep_mod.run(sw, out_dir, resume=resume, progress_bar=progress_bar, log=log, shard=(k, n), dataset=False)
     except (Exception, KeyboardInterrupt) as exc:  # told to the others, then raised here
         err = exc
     client.key_value_set(f"mjx-walker/shard/{k}", _status(err))

@@ -126,7 +126,8 @@ class EngineSpec:
     writer: str = choice(("auto", "process", "inline"),
                          "where results.nc, boundaries.csv and fig5.png are written: a writer process started "
                          "with the sweep (io.writer: its imports off the sweep's process), this one, or auto: "
-                         "the process where the sweep runs on a GPU", default="auto")
+                         "the process where the sweep runs on a GPU (a bisecting sweep writes its own)",
+                         default="auto")
 
 
 SWITCH_INTERVAL_MS = 0.2
@@ -747,6 +748,7 @@ def _write(sw: Sweep, c: dict | None, ds, out: Path, name: str, writer=None) -> 
         t1 = time.perf_counter()
         if ds is None:
             ds, phases = writer_mod.write_files(c, out, name, derived)
+            phases["dataset"] = ds  # (the caller's to return: not read back)
         else:
             t2 = time.perf_counter()
             results.save(ds, out / name)
@@ -836,9 +838,12 @@ def _run(sw: Sweep, out_dir, resume: bool, progress_bar: bool, log, interrupt_af
         stack.enter_context(_switch_interval(SWITCH_INTERVAL_MS))
         programs = stack.enter_context(engine.Programs(w, chunk, unroll=eng.unroll))
         c, ds = _cases_and_results(sw, w, st, chunk, out, (fp, run_fp), resume, progress_bar, log,
-                                   interrupt_after_chunks, programs, stack, t0, shard, imports or ())
+                                   interrupt_after_chunks, programs, stack, t0, shard,
+                                   imports if imports is not None else ())
         phases = _write(sw, c, ds, out, name, writer)
     phases["total_s"] = time.perf_counter() - t0  # the run from its start to its files written
+    if ds is None:
+        ds = phases.pop("dataset", None)  # written here: the Dataset as built, not read back
     if writer is not None and writer.ready_at is not None:  # when its imports were done, after its start
         phases["writer_ready_s"] = writer.ready_at - writer.started
     write_phases = json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in phases.items()})

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import select
+import selectors
 import subprocess
 import tempfile
 import sys
@@ -29,6 +29,8 @@ from pathlib import Path
 READY = b"ready "
 READY_TIMEOUT_S = 300.0
 """How long :meth:`Writer.write` waits for the process's imports (a hung process is then given up)."""
+WRITE_TIMEOUT_S = 3600.0
+"""How long it waits for the files once the job is sent (then the process is given up, the files written here)."""
 
 
 GPU_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin")
@@ -69,7 +71,10 @@ class Writer:
         """``command``: the process to start (default: this module's :func:`_main`, the same Python)."""
         self.started = time.time()
         self.ready_at = None
-        env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+        # this package, not whatever the working directory holds (python -m puts it first on the path)
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", PYTHONSAFEPATH="1",
+                   PYTHONPATH=os.pathsep.join([root] + [q for q in [os.environ.get("PYTHONPATH")] if q]))
         self.err = tempfile.TemporaryFile()  # (a pipe nobody reads could fill and block the process)
         try:
             self.proc = subprocess.Popen(command or [sys.executable, "-m", "mjx_walker.io.writer"], stdin=subprocess.PIPE,
@@ -85,29 +90,33 @@ class Writer:
         why = getattr(self, "why", None)
         if self.proc is not None:
             try:
-                ready, _, _ = select.select([self.proc.stdout], [], [], READY_TIMEOUT_S)
-                line = self.proc.stdout.readline() if ready else b""  # its imports done
+                line = self._line(READY_TIMEOUT_S)  # its imports done
                 if not line.startswith(READY):
                     raise RuntimeError("the writer process did not start")
                 self.ready_at = float(line[len(READY):])  # (time.time() when its imports were done)
                 t_ready = time.perf_counter()
-                pickle.dump({"contents": contents, "out": str(out), "name": name, "derived": derived},
-                            self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                job = {"contents": contents, "out": str(Path(out).resolve()), "name": name, "derived": derived}
+                pickle.dump(job, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
                 self.proc.stdin.close()
-                reply = self.proc.stdout.read()
-                rc = self.proc.wait()
-                if rc != 0:
+                reply = self._line(WRITE_TIMEOUT_S)
+                rc = self.proc.wait(timeout=60)
+                if rc != 0 or not reply:
                     raise RuntimeError(f"exit status {rc}")
-                seconds = json.loads(reply)
-                return dict(seconds, wait=t_ready - t0, where="process")
+                return dict(json.loads(reply), wait=t_ready - t0, where="process")
             except Exception as e:  # noqa: BLE001 - the files are written here instead
                 err = self._stderr()
                 why = f"{type(e).__name__}: {e}" + (f"; its stderr: {err}" if err else "")
                 self.close()
-        warnings.warn(f"the results' writer process failed ({why}); writing them in this process",
+        _, seconds = write_files(contents, out, name, derived)  # (first the files, then the warning)
+        warnings.warn(f"the results' writer process failed ({why}); the files were written in this process",
                       RuntimeWarning, stacklevel=2)
-        _, seconds = write_files(contents, out, name, derived)
         return dict(seconds, wait=time.perf_counter() - t0 - sum(seconds.values()), where="inline")
+
+    def _line(self, timeout_s: float) -> bytes:
+        """The process's next line on stdout, or b"" if none came within ``timeout_s``."""
+        with selectors.DefaultSelector() as sel:
+            sel.register(self.proc.stdout, selectors.EVENT_READ)
+            return self.proc.stdout.readline() if sel.select(timeout_s) else b""
 
     def _stderr(self) -> str:
         try:
@@ -153,8 +162,7 @@ def _warm_up() -> None:
                   "b": (("config", "mode", "contact"), np.full((1, 2, 3), np.nan), {})},
          "coords": {"config": ["warm-up"], "mode": ["none", "both"], "contact": np.arange(3)},
          "attrs": {"title": "warm-up", "cases": 2, "wall_s": 0.5}}
-    with tempfile.TemporaryDirectory() as d:
-        results.save(results.dataset(c), Path(d) / "warm-up.nc")
+    results.dataset(c).to_netcdf(engine="scipy")  # (in memory: bytes, as results.save writes a file)
     fig, ax = plt.subplots(figsize=(2, 2))
     ax.plot([0, 1], [0, 1])
     ax.set_title("warm-up", y=1.0)
