@@ -117,16 +117,16 @@ def test_heel_contacts_from_chunk_ends_are_complete_or_flagged():
     chunk holds more, and a walk whose chunk held more is flagged, never given a wrong stride."""
     from mjx_walker.model.state import NO_STEP, TALLY_RECENT
 
-    def state(recent, n):
+    def recent(hcs):  # one kept state's tally.hc_recent (one case)
         r = np.full((1, TALLY_RECENT), NO_STEP, np.int32)
-        r[0, TALLY_RECENT - len(recent):] = recent
-        tally = type("T", (), {"hc_recent": r})
-        return type("S", (), {"tally": tally, "n_hc": np.array([[n, 0]])})
+        r[0, TALLY_RECENT - len(hcs):] = hcs
+        return r
 
-    hcs, timed = steady.heel_contacts([state([], 0), state([100, 1100], 2), state([100, 1100, 2100, 3100], 4)])
+    hcs, timed = steady.heel_contacts([recent([]), recent([100, 1100]), recent([100, 1100, 2100, 3100])],
+                                      np.array([4]))
     assert timed.tolist() == [True] and hcs[0].tolist() == [100, 1100, 2100, 3100]
     many = list(range(10, 10 + 10 * (TALLY_RECENT + 1), 10))  # TALLY_RECENT + 1 contacts in one chunk
-    hcs, timed = steady.heel_contacts([state([], 0), state(many[-TALLY_RECENT:], len(many))])
+    hcs, timed = steady.heel_contacts([recent([]), recent(many[-TALLY_RECENT:])], np.array([len(many)]))
     assert timed.tolist() == [False]
     strides, cycle, change = steady._strides(hcs, timed, 0, 0.001, 2)
     assert np.isnan(strides).all() and np.isnan(cycle).all() and np.isnan(change).all()

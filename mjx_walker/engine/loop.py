@@ -66,17 +66,15 @@ class ChunkStates:
         return len(self._trees)
 
     def __getitem__(self, k: int):
-        k = range(len(self))[k]
-        if k not in self._host:
-            self._host[k] = take(jax.device_get(self._trees[k]), np.arange(self._n))
-        return self._host[k]
+        return self.fetch([k])[0]
 
     def fetch(self, ks) -> list:
-        """The states of chunks ``ks`` (host arrays), fetched together."""
-        need = sorted({range(len(self))[k] for k in ks} - set(self._host))
+        """The states of chunks ``ks`` (host arrays), those not fetched yet fetched together."""
+        ks = [range(len(self))[k] for k in ks]
+        need = sorted(set(ks) - set(self._host))
         for k, tree in zip(need, jax.device_get([self._trees[k] for k in need])):
             self._host[k] = take(tree, np.arange(self._n))
-        return [self[k] for k in ks]
+        return [self._host[k] for k in ks]
 
     def fields(self, pick) -> list:
         """``pick(state)`` (a pytree of some of its leaves) of every chunk's state, as host arrays."""

@@ -140,21 +140,14 @@ def compile_ahead(w: walker.Walker, batch, spec: SteadySpec, orbit_lag: int = 0,
     return programs
 
 
-def _few(step, n_hc, hc_recent):
-    """A state's leaves that time its strides, as :func:`heel_contacts` reads them."""
-    import types
-
-    return types.SimpleNamespace(step=step, n_hc=n_hc, tally=types.SimpleNamespace(hc_recent=hc_recent))
-
-
-def heel_contacts(states: list) -> tuple[list[np.ndarray], np.ndarray]:
-    """Per case, the steps of every right heel contact seen by a walk whose states ``states`` (the first
-    one and each chunk end, case axis first) were kept, sorted; and (n,) bool, whether that is all of them
-    (the count ``n_hc`` agrees: no chunk held more than :data:`TALLY_RECENT`)."""
-    recent = np.stack([np.asarray(st.tally.hc_recent) for st in states], 1)  # (n, kept states, TALLY_RECENT)
+def heel_contacts(recent: list, n_hc) -> tuple[list[np.ndarray], np.ndarray]:
+    """Per case, the steps of every right heel contact seen by a walk whose kept states (the first one and
+    each chunk end) held ``recent`` (each state's ``tally.hc_recent``, (n, TALLY_RECENT)), sorted; and (n,)
+    bool, whether that is all of them: the last state's right-foot count ``n_hc`` ((n,)) agrees, so no chunk
+    held more than :data:`TALLY_RECENT`."""
+    recent = np.stack([np.asarray(r) for r in recent], 1)  # (n, kept states, TALLY_RECENT)
     hcs = [np.unique(r[r != NO_STEP]).astype(np.int64) for r in recent.reshape(recent.shape[0], -1)]
-    n_hc = np.asarray(states[-1].n_hc)[:, 0]
-    return hcs, np.array([h.size == c for h, c in zip(hcs, n_hc)])
+    return hcs, np.array([h.size == c for h, c in zip(hcs, np.asarray(n_hc))])
 
 
 def _strides(hcs: list[np.ndarray], timed: np.ndarray, settle: int, dt: float,
@@ -204,12 +197,12 @@ def _starts(steps: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return goal, at
 
 
-def _walk_to(w, p, kept: list, goal: np.ndarray, at: np.ndarray, chunk: int, unroll: int, programs) -> object:
-    """Each case's state at step ``goal``, walked from its kept state ``at`` (``kept[k]``: the first state,
+def _walk_to(w, p, kept, goal: np.ndarray, at: np.ndarray, chunk: int, unroll: int, programs) -> object:
+    """Each case's state at step ``goal``, walked from its kept state ``at`` (``kept(k)``: the first state,
     then each chunk end, host arrays; at most one chunk), with the same program as the walk."""
     uniq = sorted(set(at.tolist()))  # (only the kept states some case starts from)
     pos = np.searchsorted(uniq, at)
-    s0 = jax.tree_util.tree_map(lambda *xs: np.stack(xs)[pos, np.arange(len(at))], *(kept[k] for k in uniq))
+    s0 = jax.tree_util.tree_map(lambda *xs: np.stack(xs)[pos, np.arange(len(at))], *(kept(k) for k in uniq))
     if np.array_equal(np.asarray(s0.step).astype(np.int64), goal):
         return s0
     p2 = p.replace(stop_step=goal.astype(np.asarray(p.stop_step).dtype))
@@ -217,20 +210,6 @@ def _walk_to(w, p, kept: list, goal: np.ndarray, at: np.ndarray, chunk: int, unr
     if not np.array_equal(np.asarray(res.state.step), goal):  # an ended case stops earlier: not the state asked
         raise RuntimeError(f"steady: walked to steps {np.asarray(res.state.step)}, asked {goal}")
     return res.state
-
-
-class _Kept:
-    """The walk's kept states: its first state (host) and the chunk ends (``ChunkStates``), each fetched
-    only when a walk starts from it."""
-
-    def __init__(self, first, chunk_states):
-        self.first, self.cs = first, chunk_states
-
-    def __len__(self) -> int:
-        return 1 + len(self.cs)
-
-    def __getitem__(self, k: int):
-        return self.first if k == 0 else self.cs[k - 1]
 
 
 def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec,
@@ -250,17 +229,17 @@ def run(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec
         res = engine.rollout(w, p, s, total, chunk_steps=chunk, unroll=unroll, progress=progress,
                              programs=programs, chunk_states=True)
         t0 = time.perf_counter()
-        first = jax.tree_util.tree_map(np.asarray, s)
-        pick = lambda st: (st.step, st.n_hc, st.tally.hc_recent)  # (what times the strides, of every state)
-        few = [pick(first)] + res.chunk_states.fields(pick)
-        hcs, timed = heel_contacts([_few(*f) for f in few])
+        first, cs = jax.tree_util.tree_map(np.asarray, s), res.chunk_states
+        pick = lambda st: (st.step, st.tally.hc_recent)  # (what times the strides, of every kept state)
+        few = [pick(first)] + cs.fields(pick)
+        hcs, timed = heel_contacts([r for _, r in few], np.asarray(res.state.n_hc)[:, 0])
         final = np.asarray(res.state.step).astype(np.int64)
-        steps = np.stack([np.asarray(f[0]) for f in few], 1).astype(np.int64)  # (case, kept state)
+        steps = np.stack([np.asarray(st) for st, _ in few], 1).astype(np.int64)  # (case, kept state)
         # Each kept state is the latest of its lag: if the walk ended between them, the last comes from the
         # stride before (the same point of the orbit on a converged gait), but every one must be after the switch.
         starts = [_starts(steps, _targets(hcs, final, lag)) for lag in lags(orbit_lag)]
-        kept = _Kept(first, res.chunk_states)
-        res.chunk_states.fetch(sorted({int(k) - 1 for _, at in starts for k in at if k > 0}))  # together
+        cs.fetch(sorted({int(k) - 1 for _, at in starts for k in at if k > 0}))  # (those walked from, together)
+        kept = lambda k: first if k == 0 else cs[k - 1]
         snap, *orbit = (_walk_to(w, p, kept, goal, at, chunk, unroll, programs) for goal, at in starts)
     finally:
         if own:

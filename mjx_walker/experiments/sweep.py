@@ -732,35 +732,30 @@ def _cases_and_results(sw: Sweep, w, st, chunk: int, out: Path, fps: tuple[str, 
     return c, ds
 
 
-def _write(sw: Sweep, c: dict | None, ds, out: Path, name: str, writer=None) -> dict:
+def _write(sw: Sweep, c: dict | None, ds, out: Path, name: str, writer=None) -> tuple[dict, Any]:
     """A finished run's files: its results (``name``; from the contents ``c``, or the Dataset ``ds``), and
     for a whole sweep's ``results.nc`` the derived files; the intermediate files go. With a ``writer``
     (``io.writer.Writer``) and contents, that process writes them. Returns what each part took (s:
-    ``wait`` (for imports), ``build``, ``save``, ``boundaries``, ``plot``) and ``where`` they were written."""
+    ``wait`` (for imports), ``build``, ``save``, ``boundaries``, ``plot``; ``where`` they were written), and
+    the Dataset where this process made or had it (None where the writer process made it)."""
     derived = name == "results.nc"
     if c is not None and writer is not None:
         phases = writer.write(c, out, name, derived)
     else:
         t0 = time.perf_counter()
         from mjx_walker.io import writer as writer_mod  # (imported ahead in a thread: this waits for it)
-        from mjx_walker.io import plots, results
 
         t1 = time.perf_counter()
         if ds is None:
             ds, phases = writer_mod.write_files(c, out, name, derived)
-            phases["dataset"] = ds  # (the caller's to return: not read back)
         else:
-            t2 = time.perf_counter()
-            results.save(ds, out / name)
-            t3 = time.perf_counter()
-            more = plots.write_derived(ds, out) if derived else {"boundaries": 0.0, "plot": 0.0}
-            phases = {"build": 0.0, "save": t3 - t2, **more}
+            phases = {"build": 0.0, **writer_mod.save_files(ds, out, name, derived)}
         phases = dict(phases, wait=t1 - t0, where="inline")
     (out / "grid.nc").unlink(missing_ok=True)
     if sw.spec.method == "bisect":
         boundary.remove_rounds(out, sw.spec.bisect.rounds)
     (out / "checkpoint.npz").unlink(missing_ok=True)
-    return phases
+    return phases, ds
 
 
 def _use_writer(sw: Sweep) -> bool:
@@ -820,7 +815,7 @@ def _run(sw: Sweep, out_dir, resume: bool, progress_bar: bool, log, interrupt_af
     (out / "fingerprint").write_text(run_fp + "\n")
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:  # the programs' compile threads and the writer end with the run
-        imports = None
+        imports: list = []  # (the import thread's spans)
         if _use_writer(sw):
             from mjx_walker.io.writer import Writer
 
@@ -828,7 +823,6 @@ def _run(sw: Sweep, out_dir, resume: bool, progress_bar: bool, log, interrupt_af
         else:
             # What writing the results needs (xarray with pandas, matplotlib) is imported from the start, in a
             # thread: it slows this thread's host work beside it (the interpreter lock), but less than it costs.
-            imports = []
             threading.Thread(target=_import_quietly, args=("xarray", "mjx_walker.io.plots"),
                              kwargs={"spans": imports}, daemon=True).start()
         w = walker.make_walker(sw.variants[0])
@@ -838,12 +832,9 @@ def _run(sw: Sweep, out_dir, resume: bool, progress_bar: bool, log, interrupt_af
         stack.enter_context(_switch_interval(SWITCH_INTERVAL_MS))
         programs = stack.enter_context(engine.Programs(w, chunk, unroll=eng.unroll))
         c, ds = _cases_and_results(sw, w, st, chunk, out, (fp, run_fp), resume, progress_bar, log,
-                                   interrupt_after_chunks, programs, stack, t0, shard,
-                                   imports if imports is not None else ())
-        phases = _write(sw, c, ds, out, name, writer)
+                                   interrupt_after_chunks, programs, stack, t0, shard, imports)
+        phases, ds = _write(sw, c, ds, out, name, writer)  # (a Dataset made here is returned as built)
     phases["total_s"] = time.perf_counter() - t0  # the run from its start to its files written
-    if ds is None:
-        ds = phases.pop("dataset", None)  # written here: the Dataset as built, not read back
     if writer is not None and writer.ready_at is not None:  # when its imports were done, after its start
         phases["writer_ready_s"] = writer.ready_at - writer.started
     write_phases = json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in phases.items()})

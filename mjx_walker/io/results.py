@@ -214,12 +214,6 @@ def dataset(c: dict):
     return ds
 
 
-def build(sw, st, cases, final, info: dict, fp: str):
-    """The results Dataset of a finished sweep (host arrays in, xarray out): :func:`dataset` of
-    :func:`contents`."""
-    return dataset(contents(sw, st, cases, final, info, fp))
-
-
 def _nc3_safe(attrs: dict) -> dict:
     """netCDF3 stores 32-bit integers only: a count beyond them (case-steps of a large sweep) is kept as a
     float64, exact up to 2^53, rather than failing the write of a finished run."""

@@ -49,18 +49,26 @@ def likely_gpu() -> bool:
     return any(importlib.util.find_spec(name) is not None for name in GPU_PLUGINS)
 
 
-def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[object, dict]:
-    """The results Dataset of ``contents`` saved as ``out/name``, and with ``derived`` the files drawn from
-    it (``plots.write_derived``). Returns ``(ds, seconds)`` (``build``, ``save``, ``boundaries``, ``plot``)."""
+def save_files(ds, out: Path, name: str, derived: bool) -> dict:
+    """The results Dataset ``ds`` saved as ``out/name``, and with ``derived`` the files drawn from it
+    (``plots.write_derived``). Returns the seconds each took (``save``, ``boundaries``, ``plot``)."""
     from mjx_walker.io import plots, results
 
     t0 = time.perf_counter()
-    ds = results.dataset(contents)
-    t1 = time.perf_counter()
     results.save(ds, out / name)
-    t2 = time.perf_counter()
+    t1 = time.perf_counter()
     more = plots.write_derived(ds, out) if derived else {"boundaries": 0.0, "plot": 0.0}
-    return ds, {"build": t1 - t0, "save": t2 - t1, **more}
+    return {"save": t1 - t0, **more}
+
+
+def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[object, dict]:
+    """The results Dataset of ``contents`` (``results.dataset``), and its files (:func:`save_files`).
+    Returns ``(ds, seconds)`` (``build``, ``save``, ``boundaries``, ``plot``)."""
+    from mjx_walker.io import results
+
+    t0 = time.perf_counter()
+    ds = results.dataset(contents)
+    return ds, {"build": time.perf_counter() - t0, **save_files(ds, out, name, derived)}
 
 
 class Writer:
