@@ -7,8 +7,10 @@ and reused; a second, multi-walker sweep checks parameter axes and configs insid
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
+import time
 from pathlib import Path
 
 import jax
@@ -587,19 +589,31 @@ DIES_WITH_THE_JOB = ("import sys, time; sys.stdout.buffer.write(b'ready %r\\n' %
                      "sys.stdin.buffer.read(); sys.stderr.write('no xarray here'); sys.exit(4)")
 
 
-@pytest.mark.parametrize("code", [DIES_AT_ONCE, DIES_WITH_THE_JOB], ids=["before-ready", "with-the-job"])
+DIES_WHILE_WRITING = ("import sys, time, pickle, pathlib; sys.stdout.buffer.write(b'ready %r\\n' % time.time()); "
+                      "sys.stdout.flush(); job = pickle.load(sys.stdin.buffer); "
+                      "pathlib.Path(job['out'], 'results.nc1x2y.tmp').write_bytes(b'half a file'); "
+                      "sys.stderr.write('no xarray here'); sys.exit(5)")
+
+
+@pytest.mark.parametrize("code", [DIES_AT_ONCE, DIES_WITH_THE_JOB, DIES_WHILE_WRITING],
+                         ids=["before-ready", "with-the-job", "while-writing"])
 def test_a_failed_writer_process_leaves_the_files_to_this_one(smoke, tmp_path, code):
-    """A writer that dies before it is ready, or once it has the job (here: exits, saying why): a warning
-    naming its error, and the files written here all the same."""
+    """A writer that dies before it is ready, once it has the job, or while writing (here: exits, saying
+    why): a warning naming its error, the files written here all the same, and no half-written temporary
+    file of its left (an older one, not its own, is left alone)."""
     from mjx_walker.io import writer
 
     _, _, ds = smoke
+    older = tmp_path / "other.nc9z.tmp"
+    older.write_bytes(b"not the writer's")
+    os.utime(older, (time.time() - 3600, time.time() - 3600))
     w = writer.Writer([sys.executable, "-c", code])
     with pytest.warns(RuntimeWarning, match="writer process failed.*no xarray here"):
         took = w.write(_contents_of(ds), tmp_path, "results.nc", derived=False)
     assert took["where"] == "inline"
     np.testing.assert_array_equal(results.open_results(tmp_path)["outcome"].values, ds["outcome"].values)
     assert not (tmp_path / "fig5.png").exists()  # derived=False: the results file only
+    assert sorted(p.name for p in tmp_path.glob("*.tmp")) == ["other.nc9z.tmp"]
 
 
 @pytest.mark.slow

@@ -5,7 +5,8 @@ and :mod:`.limits` (the Fig. 5 stability limits of a results Dataset). Knows not
 results were made.
 """
 
-__all__ = ["event_steps", "event_times", "events", "gait_metrics", "heel_contacts", "jsonable", "leg_angles",
+__all__ = ["event_steps", "event_times", "events", "gait_metrics", "gait_metrics_batch", "heel_contacts", "jsonable",
+           "leg_angles",
            "phase_wraps", "resample_cycles"]
 
 

@@ -279,6 +279,16 @@ def hints(cls: type) -> Mapping[str, Any]:
     return types.MappingProxyType(typing.get_type_hints(cls))
 
 
+def _build_tables(full: str, value: Any, f: dataclasses.Field, hint: Any) -> tuple:
+    """An array of tables ([[full]]) built and checked entry by entry."""
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, Mapping) for v in value):
+        raise ConfigError(f"{full} must be an array of tables ([[{full}]]), got {_show(value)}")
+    if len(value) > f.metadata["max_len"]:
+        raise ConfigError(f"{full}: at most {f.metadata['max_len']} entries, got {len(value)}")
+    elem = typing.get_args(hint)[0]
+    return tuple(build(elem, v, f"{full}[{i}]") for i, v in enumerate(value))
+
+
 def build(cls: type, data: Any, path: str = "") -> Any:
     """Build dataclass ``cls`` from a parsed table, validating every key (see module docstring)."""
     where = f"[{path}]" if path else "the file"
@@ -304,12 +314,7 @@ def build(cls: type, data: Any, path: str = "") -> Any:
         if kind == "table":
             kwargs[name] = build(hints_[name], value, full)
         elif kind == "tables":
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, Mapping) for v in value):
-                raise ConfigError(f"{full} must be an array of tables ([[{full}]]), got {_show(value)}")
-            if len(value) > f.metadata["max_len"]:
-                raise ConfigError(f"{full}: at most {f.metadata['max_len']} entries, got {len(value)}")
-            elem = typing.get_args(hints_[name])[0]
-            kwargs[name] = tuple(build(elem, v, f"{full}[{i}]") for i, v in enumerate(value))
+            kwargs[name] = _build_tables(full, value, f, hints_[name])
         else:
             kwargs[name] = check_value(full, value, f.metadata, hints_.get(name))
     obj = cls(**kwargs)
@@ -317,6 +322,40 @@ def build(cls: type, data: Any, path: str = "") -> Any:
     if callable(check):
         check(path)
     return obj
+
+
+def rebuild(obj: Any, changes: Mapping[str, Any], path: str = "") -> Any:
+    """The built dataclass ``obj`` with the nested ``changes`` (a parsed table's shape: tables of values)
+    applied: every changed value checked as :func:`build` checks it, and the ``validate`` of every table
+    that changed (and of those above it) run again. Equal to :func:`build` of the changed data, at the
+    cost of the changes only (a calibration makes 512 candidates of one base walker a generation)."""
+    cls = type(obj)
+    fields = fields_of(cls)
+    hints_ = hints(cls)
+    kwargs = {}
+    for key, value in changes.items():
+        full = f"{path}.{key}" if path else str(key)
+        if key not in fields:
+            raise ConfigError(f"unknown key '{full}'{did_you_mean(key, fields)}")
+        f = fields[key]
+        kind = f.metadata.get("kind")
+        if kind == "table":
+            if not isinstance(value, (dict, Mapping)):  # (dict first: typing's isinstance is slow)
+                raise ConfigError(f"[{full}] must be a table, got {_show(value)}")
+            kwargs[key] = rebuild(getattr(obj, key), value, full)
+        elif kind == "tables":  # an array of tables is replaced whole
+            kwargs[key] = _build_tables(full, value, f, hints_[key])
+        else:
+            kwargs[key] = check_value(full, value, f.metadata, hints_.get(key))
+    # a copy with the changed fields: what dataclasses.replace makes (no config class has __post_init__ or
+    # init=False fields, which replace would run or refuse), without its pass over every field
+    new = object.__new__(cls)
+    new.__dict__.update(obj.__dict__)
+    new.__dict__.update(kwargs)
+    check = getattr(new, "validate", None)
+    if callable(check):
+        check(path)
+    return new
 
 
 def field_meta(cls: type, name: str) -> Mapping[str, Any]:

@@ -138,6 +138,9 @@ def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None) -
             "n_modes": int(hist[-1]["n_modes"]), "population": spec.population,
             "first_generation_s": float(gens[0]), "generation_s": float(np.median(later)),
             "generation_s_each": [float(g) for g in gens], "sim_s_per_wall_s": float(hist[-1]["sim_s_per_wall_s"]),
+            # each generation's ask (candidates' configs), prepare (their batch), rollout and gait metrics
+            **{f"{k}_each": [float(r[k]) for r in hist if r.get(k) not in (None, "")]
+               for k in ("ask_s", "prepare_s", "rollout_s", "metrics_s")},
             "overrides": {**calib.spec.overrides}, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
@@ -258,16 +261,21 @@ def main(args) -> list[dict]:
     from mjx_walker.config.outputs import check_file_target
 
     check_file_target(out)
-    writer = None
-    if args.sweep:  # the sweep row's writer process starts with the command, as `mjx-walker sweep` starts it
-        from mjx_walker.io import writer as writer_mod
-
-        writer = writer_mod.Writer() if writer_mod.likely_gpu() else None
+    # The sweep row's writer process starts with the command, as `mjx-walker sweep` starts it, when the sweep
+    # row comes first; after raw rows it starts with the sweep row (its imports would run beside the raw rows).
+    writer = _writer() if args.sweep and args.batches is not None and not args.batches else None
     try:
         return _main(args, out, writer)
     finally:
         if writer is not None:
             writer.close()
+
+
+def _writer():
+    """The sweep row's writer process where a GPU is likely (``io.writer.likely_gpu``), else None."""
+    from mjx_walker.io import writer as writer_mod
+
+    return writer_mod.Writer() if writer_mod.likely_gpu() else None
 
 
 def _main(args, out: Path, writer) -> list[dict]:
@@ -318,7 +326,7 @@ def _main(args, out: Path, writer) -> list[dict]:
     run_dir = None
     if sw is not None:
         run_dir = Path(args.sweep_out) if getattr(args, "sweep_out", None) else Path(tempfile.mkdtemp(prefix="bench-sweep-"))
-        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set, writer))
+        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set, writer if batches == [] else _writer()))
         log(table(rows[-1:]))
         save()
     if getattr(args, "calibrate", None):

@@ -273,19 +273,44 @@ def load_spec(path: str | Path, base_config: str | Path | None = None) -> Calibr
     return c
 
 
-def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
-    """The config mapping of one candidate (unit-cube coordinates ``u``)."""
-    d = _copy_tree(base)
-    for k, v in calib.spec.overrides.items():
-        config_mod.set_dotted(d, k, v)
+def candidate_values(calib: Calibration, base: dict, u: np.ndarray, memo: dict | None = None) -> dict:
+    """``{dotted key: value}`` a candidate (unit-cube coordinates ``u``) sets on its base walker: the spec's
+    overrides, then each parameter's value (a 'scale' of the value before it), in that order. ``memo``: a
+    dict the base's values are kept in between calls."""
+    memo = {} if memo is None else memo
+    vals = dict(calib.spec.overrides)
     for prm, ui in zip(calib.params, u):
         v = prm.value(ui)
         for k in prm.all_keys:
             if prm.kind == "set":
-                config_mod.set_dotted(d, k, v)
-            else:
-                config_mod.set_dotted(d, k, _scaled(config_mod.get_dotted(d, k), v))
+                vals[k] = v
+                continue
+            if k not in vals and k not in memo:
+                memo[k] = config_mod.get_dotted(base, k)
+            vals[k] = _scaled(vals[k] if k in vals else memo[k], v)
+    return vals
+
+
+def candidate_dict(calib: Calibration, base: dict, u: np.ndarray) -> dict:
+    """The config mapping of one candidate (unit-cube coordinates ``u``)."""
+    d = _copy_tree(base)
+    for k, v in candidate_values(calib, base, u).items():
+        config_mod.set_dotted(d, k, v)
     return d
+
+
+def candidate_config(calib: Calibration, base: dict, base_cfg: config_mod.WalkerConfig,
+                     u: np.ndarray, memo: dict | None = None) -> config_mod.WalkerConfig:
+    """The validated config of one candidate: ``config_from_dict(candidate_dict(...))``, made from the built
+    base walker ``base_cfg`` by checking only what the candidate changes (``schema.rebuild``)."""
+    changes: dict = {}
+    for k, v in candidate_values(calib, base, u, memo).items():
+        node = changes
+        *tables, leaf = k.split(".")
+        for t in tables:
+            node = node.setdefault(t, {})
+        node[leaf] = v
+    return schema.rebuild(base_cfg, changes)
 
 
 def _copy_tree(x):
@@ -351,6 +376,7 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     :class:`engine.Programs` are kept in between calls, by setup (a search's generations then trace,
     lower and load their program once); the caller closes them.
     """
+    t0 = time.perf_counter()
     dt = w.dt
     for i, j in enumerate(jobs):
         diff = body.model_differences(j.cfg, w.key)
@@ -358,21 +384,28 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
             raise ConfigError(f"job {i}: its config differs from the compiled model in {', '.join(diff)}: cases of one "
                               f"batch must share {body.MODEL_TEXT}")
     every = steps_of("record_interval_s", record_interval_s, dt, allow_zero=False)
-    plist, ends, made = [], [], {}
+    ends, made, of = [], {}, []
     for j in jobs:
         total = j.settle_s + j.horizon_s
         key = (id(j.cfg), j.settle_s, total)  # a candidate's modes differ only in the reset mode's code
         if key not in made:
-            made[key] = walker.params_from_config(j.cfg, reset=j.mode, reset_start_s=j.settle_s, stop_s=total, xp=np)
-        p = made[key].replace(reset_mode=np.asarray(reset_mode_code(j.mode), np.int32))
-        if j.push_N:
-            p = p.replace(push_force=np.asarray(j.push_N, p.push_force.dtype),
-                          push_trigger=np.int32(steps_of("push after", j.push_after_s, dt)),
-                          push_delay=np.int32(round(j.push_delay_s / dt)),
-                          push_steps=np.int32(steps_of("push duration", j.push_s, dt)))
-        plist.append(p)
+            made[key] = (len(made), walker.params_from_config(j.cfg, reset=j.mode, reset_start_s=j.settle_s,
+                                                              stop_s=total, xp=np))
+        of.append(made[key][0])
         ends.append(steps_of("horizon", total, dt))
-    p = engine.batch(plist)
+    # one batch of the distinct parameters, gathered to the jobs; what differs by job set on the whole batch
+    p = engine.take(engine.batch([q for _, q in made.values()]), np.asarray(of))
+    pushed = np.array([j.push_N != 0 for j in jobs])
+    p = p.replace(reset_mode=np.array([reset_mode_code(j.mode) for j in jobs], np.asarray(p.reset_mode).dtype))
+    if pushed.any():
+        def per_job(leaf, f):  # the pushed jobs' values, the others' as made
+            x = np.array(leaf)
+            x[pushed] = [f(j) for j in jobs if j.push_N]
+            return x
+        p = p.replace(push_force=per_job(p.push_force, lambda j: j.push_N),
+                      push_trigger=per_job(p.push_trigger, lambda j: steps_of("push after", j.push_after_s, dt)),
+                      push_delay=per_job(p.push_delay, lambda j: round(j.push_delay_s / dt)),
+                      push_steps=per_job(p.push_steps, lambda j: steps_of("push duration", j.push_s, dt)))
     s = engine.init_batch(w, p)
     total = max(ends)
     total = int(math.ceil(total / every) * every)
@@ -380,27 +413,36 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     rec_from = max(0, total - steps_of("record_last_s", record_last_s, dt) - int(round(1.0 / dt)))
     rec = engine.Recorder(every, engine.lean_sample, from_step=rec_from, cases=tuple(rec_cases)) if rec_cases else None
     chunk = engine.default_chunk(total, dt, rec)
+    t1 = time.perf_counter()
     res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=rec, progress=progress,
                          programs=_kept_programs(programs, w, p, (chunk, rec, (), 1)))
+    t2 = time.perf_counter()
     outcome = np.asarray(res.state.outcome)
     ostep = np.asarray(res.state.outcome_step).astype(np.int64)
     push_at = np.asarray(res.state.push_at).astype(np.int64)
+    metrics = {}
+    if rec_cases and res.records is not None:  # the recorded cases' gait, measured together
+        rj = [jobs[i] for i in rec_cases]
+        ms = analysis.gait_metrics_batch([j.cfg for j in rj], w, res.records, [j.mode for j in rj],
+                                         [steps_of("settle", j.settle_s, dt) for j in rj], tracking=False)
+        for i, m in zip(rec_cases, ms):
+            m.pop("events", None)
+            m.pop("tracking_rms_deg", None)  # not measured (no objective term or bar reads it)
+            metrics[i] = m
     out = []
-    row = {c: k for k, c in enumerate(rec_cases)}
     for i, j in enumerate(jobs):
         tot = j.settle_s + j.horizon_s
         t = tot if outcome[i] == Outcome.WALKING else float(np.clip(ostep[i] * dt, 0.0, tot))
         r = {"t_survived": t, "total_s": tot, "outcome": Outcome(int(outcome[i])).name.lower()}
         if j.push_N:  # a push never armed (no heel contact) counts as not survived
             r["t_after_push"] = max(0.0, t - push_at[i] * dt) if push_at[i] >= 0 else 0.0
-        if j.metrics and res.records is not None:
-            recs = {k: v[row[i]] for k, v in res.records.items()}
-            m = analysis.gait_metrics(j.cfg, w, recs, j.mode, start_step=steps_of("settle", j.settle_s, dt))
-            m.pop("events", None)
-            r["metrics"] = m
+        if i in metrics:
+            r["metrics"] = metrics[i]
         out.append(r)
     info = {"cases": len(jobs), "wall_s": res.info["wall_s"], "run_s": res.info["run_s"],
-            "sim_s_per_wall_s": res.info["steps_computed"] * dt / max(res.info["wall_s"], 1e-9)}
+            "sim_s_per_wall_s": res.info["steps_computed"] * dt / max(res.info["wall_s"], 1e-9),
+            # where the evaluation's time went: the batch made, the rollout, the gait measured
+            "prepare_s": t1 - t0, "rollout_s": t2 - t1, "metrics_s": time.perf_counter() - t2}
     return out, info
 
 
@@ -562,7 +604,7 @@ def _ask(calibs: list[Calibration], states: list[dict], live: list[int]):
     """One generation's candidates of every live search, as jobs of one batched evaluation: each
     candidate in each mode of its stage, and with every mode, the spec's pushed cases. Returns the
     jobs, each job's owner ``(search, candidate, mode, push index or None)`` and each search's asked
-    ``(X, dicts, cfgs, horizon, modes)``. ``calibs[i]`` is search i's spec."""
+    ``(X, cfgs, horizon, modes)``. ``calibs[i]`` is search i's spec."""
     jobs, owners, asked = [], [], {}
     for i in live:
         st, calib = states[i], calibs[i]
@@ -570,9 +612,8 @@ def _ask(calibs: list[Calibration], states: list[dict], live: list[int]):
         horizon = spec.horizons_s[st["stage"]]
         modes = RESET_MODES if horizon >= spec.modes_from_horizon_s else ("none",)
         X = st["es"].ask()
-        dicts = [candidate_dict(calib, calib.base, x) for x in X]
-        cfgs = [config_mod.config_from_dict(d) for d in dicts]
-        asked[i] = (X, dicts, cfgs, horizon, modes)
+        cfgs = _candidate_configs(calib, X)
+        asked[i] = (X, cfgs, horizon, modes)
         settle = spec.settle_s if modes != ("none",) else 0.0
         for c_i, c in enumerate(cfgs):
             for m in modes:
@@ -588,6 +629,18 @@ def _ask(calibs: list[Calibration], states: list[dict], live: list[int]):
                                     push_delay_s=delay, push_s=q.duration_s))
                     owners.append((i, c_i, q.mode, q_i))
     return jobs, owners, asked
+
+
+def _candidate_configs(calib: Calibration, X) -> list:
+    """The validated configs of the candidates ``X``: each made from the built base walker, checking what it
+    changes (:func:`candidate_config`); where the base walker alone does not validate (the overrides
+    complete it), each is built whole from its mapping."""
+    try:
+        base_cfg = config_mod.config_from_dict(calib.base)
+    except ConfigError:
+        return [config_mod.config_from_dict(candidate_dict(calib, calib.base, x)) for x in X]
+    memo: dict = {}
+    return [candidate_config(calib, calib.base, base_cfg, x, memo) for x in X]
 
 
 def _per_candidate(calibs: list[Calibration], owners: list, results: list) -> dict:
@@ -615,7 +668,7 @@ def _tell(calib, st: dict, asked: tuple, res: list, info: dict, wall: float, log
     """Tell one search its generation's objectives; keep its best (and first accepted) candidate, its
     history row, and advance its curriculum when the best survived the whole horizon."""
     spec = calib.spec
-    X, dicts, cfgs, horizon, modes = asked
+    X, cfgs, horizon, modes = asked
     J = [objective(calib, r, modes) for r in res]
     st["es"].tell(X, J)
     ib = int(np.argmin(J))
@@ -624,12 +677,14 @@ def _tell(calib, st: dict, asked: tuple, res: list, info: dict, wall: float, log
     b = st["best"]
     if b is None or horizon > b["horizon_s"] or (horizon == b["horizon_s"] and J[ib] < b["J"]):
         st["best"] = {"J": J[ib], "generation": gen, "horizon_s": horizon, "modes": list(modes),
-                      "u": np.asarray(X[ib]).tolist(), "config": dicts[ib], "result": res[ib]}
+                      "u": np.asarray(X[ib]).tolist(), "config": candidate_dict(calib, calib.base, X[ib]),
+                      "result": res[ib]}
     row = {"generation": gen, "horizon_s": horizon, "n_modes": len(modes), "best_J": J[ib],
            "median_J": float(np.median(J)), "best_so_far_J": st["best"]["J"],
            "best_min_survival_s": best_surv,
            "median_survival_none_s": float(np.median([r["t_survived"]["none"] for r in res])),
-           "wall_s": wall, "sim_s_per_wall_s": info["sim_s_per_wall_s"], "cases": info["cases"]}
+           "wall_s": wall, "sim_s_per_wall_s": info["sim_s_per_wall_s"], "cases": info["cases"],
+           **{k: round(info[k], 4) for k in ("ask_s", "prepare_s", "rollout_s", "metrics_s") if k in info}}
     st["history"].append(row)
     if spec.stop_on_accept:
         ok = [c_i for c_i in range(len(X))
@@ -638,7 +693,8 @@ def _tell(calib, st: dict, asked: tuple, res: list, info: dict, wall: float, log
         if ok:
             ia = min(ok, key=lambda c_i: J[c_i])
             st["accepted"] = {"J": J[ia], "generation": gen, "horizon_s": horizon, "modes": list(modes),
-                              "u": np.asarray(X[ia]).tolist(), "config": dicts[ia], "result": res[ia],
+                              "u": np.asarray(X[ia]).tolist(), "config": candidate_dict(calib, calib.base, X[ia]),
+                              "result": res[ia],
                               "n_accepted_in_generation": len(ok)}
     log(f"seed {st['seed']} gen {gen:4d} horizon {horizon:5.1f}s modes {len(modes)}  best J {J[ib]:9.3f}  "
         f"median J {row['median_J']:9.3f}  best min-survival {best_surv:5.1f}s  "
@@ -707,9 +763,12 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
     try:
         while any(searching(i) for i in range(len(states))):
             live = [i for i in range(len(states)) if searching(i)]
+            t_ask = time.perf_counter()
             jobs, owners, asked = _ask(calibs, states, live)
+            t_ask = time.perf_counter() - t_ask
             results, info = evaluate_jobs(w, jobs, first.spec.record_last_s, first.spec.record_interval_s,
                                           progress=progress, programs=kept)
+            info["ask_s"] = t_ask
             per = _per_candidate(calibs, owners, results)
             wall = time.perf_counter() - t_start
             for i in live:
@@ -750,6 +809,12 @@ def walk_config(calib: Calibration, cand: dict) -> dict:
     return d
 
 
+PLOT_EVERY_S = 30.0
+"""``convergence.png`` is drawn again once this much of the search's wall time has passed since it was last
+drawn, and at the end (or acceptance): drawing it took about 0.3 s (the first time, with matplotlib's
+import, 1 s), as long as a whole generation of a fast search."""
+
+
 def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
     hist = st["history"]
     with open(out / "history.csv", "w", newline="") as fh:
@@ -772,9 +837,10 @@ def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
                      f"{acc['generation']}, {acc['n_accepted_in_generation']} of the generation's candidates accepted, "
                      f"this one the lowest J = {acc['J']:.4f}; every mode walked {acc['horizon_s']} s after "
                      f"{calib.spec.settle_s} s of settling, every gait bar met in every mode.\n")
-    if (len(hist) % 5 == 0 or st["generation"] >= calib.spec.max_generations or acc is not None
-            or not (out / "convergence.png").exists()):
-        try:  # every 5 generations (history.csv holds every number)
+    if (st["wall_s"] - st.get("plot_wall_s", 0.0) >= PLOT_EVERY_S or st["generation"] >= calib.spec.max_generations
+            or acc is not None):
+        st["plot_wall_s"] = st["wall_s"]
+        try:  # now and then (history.csv holds every number), and at the end
             _plot_history(hist, out / "convergence.png")
         except ImportError:  # pragma: no cover - an image without matplotlib
             pass

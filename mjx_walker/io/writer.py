@@ -71,6 +71,17 @@ def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[ob
     return ds, {"build": time.perf_counter() - t0, **save_files(ds, out, name, derived)}
 
 
+def _remove_leftovers(out: Path, since: float) -> None:
+    """The temporary files a writer killed while writing left in ``out`` (``outputs.atomic_write``'s
+    ``*.tmp``, made since ``since``, time.time()); the process is gone, so none is still being written."""
+    for f in out.glob("*.tmp") if out.is_dir() else ():
+        try:
+            if f.stat().st_mtime >= since - 1.0:
+                f.unlink()
+        except OSError:
+            pass
+
+
 class Writer:
     """The writer process, started now; :meth:`write` once, or :meth:`close` (a context manager closes it).
     A command may start it at its own start (:func:`likely_gpu`) and hand it to ``sweep.run``."""
@@ -115,6 +126,7 @@ class Writer:
                 err = self._stderr()
                 why = f"{type(e).__name__}: {e}" + (f"; its stderr: {err}" if err else "")
                 self.close()
+                _remove_leftovers(Path(out), self.started)
         _, seconds = write_files(contents, out, name, derived)  # (first the files, then the warning)
         warnings.warn(f"the results' writer process failed ({why}); the files were written in this process",
                       RuntimeWarning, stacklevel=2)

@@ -87,11 +87,17 @@ class ReferenceCurves:
     shift_rad: np.ndarray
 
 
+@lru_cache(maxsize=None)
+def _winter_fit(hip_source: str, n_harmonics: int) -> np.ndarray:
+    """The Fourier fit of Winter's stride, once per source and order (a least-squares fit a calibration
+    made 512 times a generation); callers get copies."""
+    phase, ang = winter_stride(hip_source)
+    return fourier_fit(phase, ang, n_harmonics)
+
+
 def reference_curves(rc: ReferenceConfig) -> ReferenceCurves:
-    phase, ang = winter_stride(rc.hip_source)
-    coef = fourier_fit(phase, ang, rc.n_harmonics)
     return ReferenceCurves(
-        coef=coef,
+        coef=_winter_fit(rc.hip_source, rc.n_harmonics).copy(),
         offset=np.array([rc.offset_hip_rad, rc.offset_knee_rad, rc.offset_ankle_rad]),
         scale=np.array([rc.scale_hip, rc.scale_knee, rc.scale_ankle]),
         shift_rad=2 * np.pi * np.array([rc.shift_hip_cycle, rc.shift_knee_cycle, rc.shift_ankle_cycle]),
