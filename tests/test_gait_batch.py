@@ -102,6 +102,7 @@ def test_a_batch_gives_each_case_its_own_metrics(w, cfg):
     assert many[2]["fell"] and math.isnan(many[5]["cycle_s"])
     with pytest.raises(ValueError, match="one of each per case"):
         gait.gait_metrics_batch([cfg], w, recs, ["none"], [0])
+    assert gait.gait_metrics_batch([], w, {k: v[:0] for k, v in recs.items()}, [], []) == []
 
 
 def test_batched_heel_contacts_are_those_of_the_event_lists(w, cfg):
@@ -161,3 +162,13 @@ def test_a_candidates_config_is_that_of_its_mapping(spec):
     made = calibrate._candidate_configs(calib, X)
     for x, c in zip(X, made):
         assert c == config.config_from_dict(calibrate.candidate_dict(calib, calib.base, x))
+
+
+def test_an_evaluation_keeps_the_tracking_rms_unless_a_search_leaves_it_out(w, cfg):
+    """``evaluate_jobs`` (``mjx-walker modes``, a search's generations) measures the tracking RMS of its recorded
+    cases; a search's generations (``tracking=False``) leave it out and nothing else."""
+    jobs = [calibrate.Job(cfg, "none", 0.0, 0.2, metrics=True), calibrate.Job(cfg, "both", 0.0, 0.2)]
+    with_t, _ = calibrate.evaluate_jobs(w, jobs, 0.1, 0.01)
+    without, _ = calibrate.evaluate_jobs(w, jobs, 0.1, 0.01, tracking=False)
+    assert "tracking_rms_deg" in with_t[0]["metrics"] and "metrics" not in with_t[1]
+    assert with_t[0]["metrics"].keys() - without[0]["metrics"].keys() == {"tracking_rms_deg"}

@@ -600,20 +600,21 @@ DIES_WHILE_WRITING = ("import sys, time, pickle, pathlib; sys.stdout.buffer.writ
 def test_a_failed_writer_process_leaves_the_files_to_this_one(smoke, tmp_path, code):
     """A writer that dies before it is ready, once it has the job, or while writing (here: exits, saying
     why): a warning naming its error, the files written here all the same, and no half-written temporary
-    file of its left (an older one, not its own, is left alone)."""
+    file of its left (an older one, and another file's, are left alone)."""
     from mjx_walker.io import writer
 
     _, _, ds = smoke
-    older = tmp_path / "other.nc9z.tmp"
-    older.write_bytes(b"not the writer's")
+    older = tmp_path / "results.nc9z.tmp"  # one of the writer's names, but from before it started
+    older.write_bytes(b"not this writer's")
     os.utime(older, (time.time() - 3600, time.time() - 3600))
+    (tmp_path / "other.csv3q.tmp").write_bytes(b"another process's, being written")
     w = writer.Writer([sys.executable, "-c", code])
     with pytest.warns(RuntimeWarning, match="writer process failed.*no xarray here"):
         took = w.write(_contents_of(ds), tmp_path, "results.nc", derived=False)
     assert took["where"] == "inline"
     np.testing.assert_array_equal(results.open_results(tmp_path)["outcome"].values, ds["outcome"].values)
     assert not (tmp_path / "fig5.png").exists()  # derived=False: the results file only
-    assert sorted(p.name for p in tmp_path.glob("*.tmp")) == ["other.nc9z.tmp"]
+    assert sorted(p.name for p in tmp_path.glob("*.tmp")) == ["other.csv3q.tmp", "results.nc9z.tmp"]
 
 
 @pytest.mark.slow

@@ -358,6 +358,8 @@ def gait_metrics_batch(cfgs: list[WalkerConfig], w: Walker, rec: dict, resets: l
     if not (len(resets) == C and len(start_steps) == C and np.shape(rec["step"])[0] == C):
         raise ValueError(f"gait_metrics_batch: {C} configs, {len(resets)} resets, {len(start_steps)} start steps and "
                          f"{np.shape(rec['step'])[0]} records: one of each per case")
+    if C == 0:
+        return []
     dt = w.dt
     rec = {k: np.asarray(v) for k, v in rec.items()}
     steps = rec["step"]

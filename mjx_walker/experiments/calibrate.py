@@ -368,13 +368,14 @@ class Job:
 
 
 def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, record_interval_s: float,
-                  progress=None, programs: dict | None = None) -> tuple[list[dict], dict]:
+                  progress=None, programs: dict | None = None, tracking: bool = True) -> tuple[list[dict], dict]:
     """Run every job in one batched rollout (the engine); per job: survival, outcome, metrics if asked.
 
     ``t_survived`` counts from t = 0 (settling included) up to ``settle + horizon``; for a pushed job
     ``t_after_push`` counts from the push onset. ``programs``: a dict the rollout's
     :class:`engine.Programs` are kept in between calls, by setup (a search's generations then trace,
-    lower and load their program once); the caller closes them.
+    lower and load their program once); the caller closes them. ``tracking``: also the metrics' tracking
+    RMS (``analysis.gait_metrics``; a search's generations leave it out: no objective term or bar reads it).
     """
     t0 = time.perf_counter()
     dt = w.dt
@@ -424,10 +425,11 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     if rec_cases and res.records is not None:  # the recorded cases' gait, measured together
         rj = [jobs[i] for i in rec_cases]
         ms = analysis.gait_metrics_batch([j.cfg for j in rj], w, res.records, [j.mode for j in rj],
-                                         [steps_of("settle", j.settle_s, dt) for j in rj], tracking=False)
+                                         [steps_of("settle", j.settle_s, dt) for j in rj], tracking=tracking)
         for i, m in zip(rec_cases, ms):
             m.pop("events", None)
-            m.pop("tracking_rms_deg", None)  # not measured (no objective term or bar reads it)
+            if not tracking:
+                m.pop("tracking_rms_deg", None)  # not measured
             metrics[i] = m
     out = []
     for i, j in enumerate(jobs):
@@ -767,7 +769,7 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
             jobs, owners, asked = _ask(calibs, states, live)
             t_ask = time.perf_counter() - t_ask
             results, info = evaluate_jobs(w, jobs, first.spec.record_last_s, first.spec.record_interval_s,
-                                          progress=progress, programs=kept)
+                                          progress=progress, programs=kept, tracking=False)
             info["ask_s"] = t_ask
             per = _per_candidate(calibs, owners, results)
             wall = time.perf_counter() - t_start
@@ -810,9 +812,9 @@ def walk_config(calib: Calibration, cand: dict) -> dict:
 
 
 PLOT_EVERY_S = 30.0
-"""``convergence.png`` is drawn again once this much of the search's wall time has passed since it was last
-drawn, and at the end (or acceptance): drawing it took about 0.3 s (the first time, with matplotlib's
-import, 1 s), as long as a whole generation of a fast search."""
+"""``convergence.png`` is drawn after the first generation, then again once this much of the search's wall
+time has passed since it was last drawn, and at the end (or acceptance): drawing it took about 0.3 s, a
+third of a fast search's generation."""
 
 
 def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
@@ -838,7 +840,7 @@ def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
                      f"this one the lowest J = {acc['J']:.4f}; every mode walked {acc['horizon_s']} s after "
                      f"{calib.spec.settle_s} s of settling, every gait bar met in every mode.\n")
     if (st["wall_s"] - st.get("plot_wall_s", 0.0) >= PLOT_EVERY_S or st["generation"] >= calib.spec.max_generations
-            or acc is not None):
+            or acc is not None or not (out / "convergence.png").exists()):
         st["plot_wall_s"] = st["wall_s"]
         try:  # now and then (history.csv holds every number), and at the end
             _plot_history(hist, out / "convergence.png")

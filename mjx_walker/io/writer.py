@@ -15,6 +15,7 @@ why): finished results are never lost to the writer.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import pickle
@@ -71,15 +72,21 @@ def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[ob
     return ds, {"build": time.perf_counter() - t0, **save_files(ds, out, name, derived)}
 
 
-def _remove_leftovers(out: Path, since: float) -> None:
-    """The temporary files a writer killed while writing left in ``out`` (``outputs.atomic_write``'s
-    ``*.tmp``, made since ``since``, time.time()); the process is gone, so none is still being written."""
-    for f in out.glob("*.tmp") if out.is_dir() else ():
-        try:
-            if f.stat().st_mtime >= since - 1.0:
-                f.unlink()
-        except OSError:
-            pass
+DERIVED = ("boundaries.csv", "fig5.png")
+"""The files ``plots.write_derived`` writes beside the results file."""
+
+
+def _remove_leftovers(out: Path, names: list[str], since: float) -> None:
+    """The temporary files a writer killed while writing left in ``out``: ``outputs.atomic_write``'s
+    ``NAME*.tmp`` of the files it writes (``names``), made since ``since`` (time.time()). The process is
+    gone, so none of them is still being written; another's temporary files are left alone."""
+    for name in names:
+        for f in out.glob(f"{glob.escape(name)}*.tmp") if out.is_dir() else ():
+            try:
+                if f.stat().st_mtime >= since - 1.0:
+                    f.unlink()
+            except OSError:
+                pass
 
 
 class Writer:
@@ -126,7 +133,7 @@ class Writer:
                 err = self._stderr()
                 why = f"{type(e).__name__}: {e}" + (f"; its stderr: {err}" if err else "")
                 self.close()
-                _remove_leftovers(Path(out), self.started)
+                _remove_leftovers(Path(out), [name] + (list(DERIVED) if derived else []), self.started)
         _, seconds = write_files(contents, out, name, derived)  # (first the files, then the warning)
         warnings.warn(f"the results' writer process failed ({why}); the files were written in this process",
                       RuntimeWarning, stacklevel=2)
