@@ -120,6 +120,7 @@ def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: fl
     if jnp.dtype(dtype) != jnp.dtype(native):
         raise ValueError(f"dtype {jnp.dtype(dtype).name} with jax_enable_x64={jax.config.jax_enable_x64}: precision "
                          "is process-wide (the MJX model follows it); set jax_enable_x64 to choose float32/float64")
+    dtype = np.dtype(dtype)  # (a numpy dtype: jax's scalar types are hashed in every asarray, 60 a case)
     mus = [cfg.muscle(n) for n in MUSCLES]
     ref = reference.reference_curves(cfg.reference)
     dt = cfg.sim.dt_s
