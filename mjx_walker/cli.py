@@ -431,7 +431,7 @@ def _early_writer(args):
         return None
     from mjx_walker.io import writer
 
-    return writer.Writer() if writer.likely_gpu() else None
+    return writer.started_if_gpu()
 
 
 def _shard_failed():

@@ -6,8 +6,7 @@ results were made.
 """
 
 __all__ = ["event_steps", "event_times", "events", "gait_metrics", "gait_metrics_batch", "heel_contacts", "jsonable",
-           "leg_angles",
-           "phase_wraps", "resample_cycles"]
+           "leg_angles", "phase_wraps", "resample_cycles"]
 
 
 def __getattr__(name: str):

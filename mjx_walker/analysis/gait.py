@@ -72,12 +72,11 @@ def phase_wraps(rec: dict, leg: int = 0) -> np.ndarray:
 
 
 def resample_cycles(rec: dict, values: np.ndarray, bounds: list[tuple[int, int]], n: int = 101) -> np.ndarray:
-    """Resample ``values`` (samples, ...) onto n points of each cycle [a, b] (steps). -> (cycles, n, ...)."""
-    steps = rec["step"].astype(float)
-    flat = values.reshape(values.shape[0], -1)
+    """Resample ``values`` (samples, ...) onto n points of each cycle [a, b] (steps). -> (cycles, n, ...).
+    One case of :func:`_resample_cases`."""
     ab = np.asarray(bounds, float).reshape(-1, 2)
-    s = (ab[:, :1] + (ab[:, 1:] - ab[:, :1]) * np.linspace(0.0, 1.0, n)).ravel()  # every cycle's points at once
-    out = np.stack([np.interp(s, steps, flat[:, k]) for k in range(flat.shape[1])], -1)
+    out = _resample_cases(np.asarray(rec["step"])[None], values.reshape(values.shape[0], -1)[None],
+                          ab[None, :, 0], ab[None, :, 1], n)[0]
     return out.reshape((len(bounds), n) + values.shape[1:])
 
 
@@ -101,10 +100,6 @@ def jsonable(x):
     if isinstance(x, np.bool_):
         return bool(x)
     return x
-
-
-def _rms(a, b) -> float:
-    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
 GRF_X_MIN_PHASE = 0.02
@@ -257,21 +252,20 @@ def _per_case(values, key):
     return out
 
 
-def _stance_metrics(cfgs, w: Walker, rec: dict, A, B, valid, TO, from_hc, tds, ltds, sel, pct, a0, b1,
+def _stance_metrics(cfgs, w: Walker, rec: dict, A, B, valid, TO, from_hc, tds, ltds, sel, pct, a0, b1, f_bw,
                     cyc_grf) -> list[dict]:
     """The free walkers' metrics over their steady cycles [A, B) (cases, cycles; where ``valid``): duty factor,
     speed, stride, touchdowns per stride, the right foot's mean-cycle GRF peaks and its RMS against Winter's
     trial, and its mean stance F_x against Winter's normative band (``grf_x_stance``,
     :func:`horizontal_grf_stance`). ``tds``, ``ltds``: touchdowns per stride of each foot; ``TO``: each cycle's toe-off (> 0 where there is one), ``from_hc``: the
-    cases whose cycles are heel-contact cycles (others have no duty factor or stance); ``cyc_grf``: the mean
-    cycle of the right foot's (F_x, F_z) in body weights (cases, 101, 2)."""
+    cases whose cycles are heel-contact cycles (others have no duty factor or stance); ``f_bw``: the right
+    foot's (F_x, F_z) in body weights (:func:`_grf_bw`), ``cyc_grf`` their mean cycle (cases, 101, 2)."""
     dt = w.dt
     C = len(cfgs)
     nan = float("nan")
     steps = rec["step"]
     n_c = valid.sum(1)
     bw = _body_weights(cfgs)
-    f_bw = _grf_bw(rec, bw)
     has_to = valid & from_hc[:, None] & (TO > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         duty_c = (TO - A) / (B - A)
@@ -326,14 +320,20 @@ def _grf_bw(rec: dict, bw: np.ndarray) -> np.ndarray:
     return grf / (bw.astype(grf.dtype) if grf.dtype.kind == "f" else bw)[:, None, None]
 
 
+def _nan_stance() -> dict:
+    """The stance metrics where there are none (a fixed trunk, or no complete cycle)."""
+    nan = float("nan")
+    return dict(duty_factor=nan, speed_m_s=nan, stride_m=nan, touchdowns_per_stride=nan,
+                grf_peaks_bw={"first": nan, "second": nan, "max": nan}, grf_x_peak_bw=nan,
+                grf_rms_bw={"vertical": nan, "horizontal": nan}, grf_x_stance=dict(GRF_X_NAN))
+
+
 def _nan_metrics() -> dict:
     """The steady-gait metrics of a run without a complete cycle."""
     nan = float("nan")
-    return dict(cycle_s=nan, cycle_change_pct=nan, duty_factor=nan, speed_m_s=nan, stride_m=nan,
-                steady_window_s=None, rms_deg={j: nan for j in ("hip", "knee", "ankle")},
-                tracking_rms_deg={j: nan for j in ("hip", "knee", "ankle")},
-                grf_peaks_bw={"first": nan, "second": nan, "max": nan}, touchdowns_per_stride=nan,
-                grf_x_peak_bw=nan, grf_rms_bw={"vertical": nan, "horizontal": nan}, grf_x_stance=dict(GRF_X_NAN))
+    joints = ("hip", "knee", "ankle")
+    return dict(cycle_s=nan, cycle_change_pct=nan, steady_window_s=None, rms_deg=dict.fromkeys(joints, nan),
+                tracking_rms_deg=dict.fromkeys(joints, nan), **_nan_stance())
 
 
 def gait_metrics(cfg: WalkerConfig, w: Walker, rec: dict, reset: str, start_step: int = 0,
@@ -430,7 +430,8 @@ def gait_metrics_batch(cfgs: list[WalkerConfig], w: Walker, rec: dict, resets: l
     change = np.where(n_c > 1, 100 * dT / T_mean, float("nan"))
     angles = np.take(r["qpos"], list(w.index.leg_qpos), axis=2).reshape(live.size, -1, 2, 3)
     # the mean cycle of the right leg's angles and (free walker) its foot's F_x, F_z: one resampling
-    chans = [angles[:, :, 0]] + ([] if w.fixed_trunk else [_grf_bw(r, _body_weights(cf))])
+    f_bw = None if w.fixed_trunk else _grf_bw(r, _body_weights(cf))
+    chans = [angles[:, :, 0]] + ([] if f_bw is None else [f_bw])
     cyc = _masked_mean(_resample_cases(steps, np.concatenate(chans, -1), A, B, 101), valid)
     mean_cycle = cyc[..., :3]  # (cases, 101, 3)
     pct = np.linspace(0, 1, 101)
@@ -449,7 +450,8 @@ def gait_metrics_batch(cfgs: list[WalkerConfig], w: Walker, rec: dict, resets: l
                                                   r["phi"][idx][:, :, :1])
             trk[idx] = np.rad2deg(_rms_rows(angles[idx][:, :, 0], th_star[:, :, 0], sel[idx]))
     st = None if w.fixed_trunk else _stance_metrics(cf, w, r, A, B, valid, TO, from_hc,
-                                                      *sub(per_stride).T, sel, pct, a0, b1, cyc[..., 3:])
+                                                      *sub(per_stride).T, sel, pct, a0, b1, f_bw,
+                                                      cyc[..., 3:])
     joints = ("hip", "knee", "ankle")
     T_mean, T_sd, change, rms, trk = (x.tolist() for x in (T_mean, T_sd, change, rms, trk))
     for i, c in enumerate(live.tolist()):
@@ -458,13 +460,7 @@ def gait_metrics_batch(cfgs: list[WalkerConfig], w: Walker, rec: dict, resets: l
         m["steady_window_s"] = [float(a0[i] * dt), float(b1[i] * dt)]
         m["rms_deg"] = dict(zip(joints, rms[i]))
         m["tracking_rms_deg"] = dict(zip(joints, trk[i]))
-        if st is None:
-            nan = float("nan")
-            m.update(duty_factor=nan, speed_m_s=nan, stride_m=nan, touchdowns_per_stride=nan,
-                     grf_peaks_bw={"first": nan, "second": nan, "max": nan}, grf_x_peak_bw=nan,
-                     grf_rms_bw={"vertical": nan, "horizontal": nan}, grf_x_stance=dict(GRF_X_NAN))
-        else:
-            m.update(st[i])
+        m.update(_nan_stance() if st is None else st[i])
     return ms_out
 
 

@@ -263,19 +263,14 @@ def main(args) -> list[dict]:
     check_file_target(out)
     # The sweep row's writer process starts with the command, as `mjx-walker sweep` starts it, when the sweep
     # row comes first; after raw rows it starts with the sweep row (its imports would run beside the raw rows).
-    writer = _writer() if args.sweep and args.batches is not None and not args.batches else None
+    from mjx_walker.io import writer as writer_mod
+
+    writer = writer_mod.started_if_gpu() if args.sweep and args.batches is not None and not args.batches else None
     try:
         return _main(args, out, writer)
     finally:
         if writer is not None:
             writer.close()
-
-
-def _writer():
-    """The sweep row's writer process where a GPU is likely (``io.writer.likely_gpu``), else None."""
-    from mjx_walker.io import writer as writer_mod
-
-    return writer_mod.Writer() if writer_mod.likely_gpu() else None
 
 
 def _main(args, out: Path, writer) -> list[dict]:
@@ -326,7 +321,10 @@ def _main(args, out: Path, writer) -> list[dict]:
     run_dir = None
     if sw is not None:
         run_dir = Path(args.sweep_out) if getattr(args, "sweep_out", None) else Path(tempfile.mkdtemp(prefix="bench-sweep-"))
-        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set, writer if batches == [] else _writer()))
+        from mjx_walker.io import writer as writer_mod
+
+        rows.append(sweep_row(args.sweep, sw, run_dir, log, sweep_set,
+                              writer if writer is not None else writer_mod.started_if_gpu()))
         log(table(rows[-1:]))
         save()
     if getattr(args, "calibrate", None):

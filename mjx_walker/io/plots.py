@@ -487,6 +487,10 @@ def fig6(z: dict, doc: dict, path) -> None:
     plt.close(fig)
 
 
+DERIVED_FILES = ("boundaries.csv", "fig5.png")
+"""What :func:`write_derived` writes beside a results file."""
+
+
 def write_derived(ds, out: str | Path) -> dict:
     """``boundaries.csv`` and ``fig5.png`` from a results Dataset (no simulation). Returns what each took
     (s: ``boundaries``, ``plot``)."""
@@ -494,7 +498,8 @@ def write_derived(ds, out: str | Path) -> dict:
 
     out = Path(out)
     t0 = time.perf_counter()
-    rows = results.write_boundaries(ds, out / "boundaries.csv")
+    csv_name, png_name = DERIVED_FILES
+    rows = results.write_boundaries(ds, out / csv_name)
     t1 = time.perf_counter()
-    fig5(ds, out / "fig5.png", rows)
+    fig5(ds, out / png_name, rows)
     return {"boundaries": t1 - t0, "plot": time.perf_counter() - t1}

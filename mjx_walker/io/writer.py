@@ -50,6 +50,12 @@ def likely_gpu() -> bool:
     return any(importlib.util.find_spec(name) is not None for name in GPU_PLUGINS)
 
 
+def started_if_gpu():
+    """A :class:`Writer` started now where jax will probably run on a GPU (:func:`likely_gpu`), else None:
+    what a command starts at its own start, beside its imports, for a sweep to write its files with."""
+    return Writer() if likely_gpu() else None
+
+
 def save_files(ds, out: Path, name: str, derived: bool) -> dict:
     """The results Dataset ``ds`` saved as ``out/name``, and with ``derived`` the files drawn from it
     (``plots.write_derived``). Returns the seconds each took (``save``, ``boundaries``, ``plot``)."""
@@ -70,10 +76,6 @@ def write_files(contents: dict, out: Path, name: str, derived: bool) -> tuple[ob
     t0 = time.perf_counter()
     ds = results.dataset(contents)
     return ds, {"build": time.perf_counter() - t0, **save_files(ds, out, name, derived)}
-
-
-DERIVED = ("boundaries.csv", "fig5.png")
-"""The files ``plots.write_derived`` writes beside the results file."""
 
 
 def _remove_leftovers(out: Path, names: list[str], since: float) -> None:
@@ -133,7 +135,9 @@ class Writer:
                 err = self._stderr()
                 why = f"{type(e).__name__}: {e}" + (f"; its stderr: {err}" if err else "")
                 self.close()
-                _remove_leftovers(Path(out), [name] + (list(DERIVED) if derived else []), self.started)
+                from mjx_walker.io import plots  # (written here next: its import is needed anyway)
+
+                _remove_leftovers(Path(out), [name] + (list(plots.DERIVED_FILES) if derived else []), self.started)
         _, seconds = write_files(contents, out, name, derived)  # (first the files, then the warning)
         warnings.warn(f"the results' writer process failed ({why}); the files were written in this process",
                       RuntimeWarning, stacklevel=2)
