@@ -203,6 +203,9 @@ def _add_bench(sub) -> None:
                     "configs/calibrate.toml), with the --set overrides")
     be.add_argument("--generations", type=schema.arg_type({"kind": "integer", "lo": 2, "hi": 1000}, "--generations"),
                     default=3, help="generations of the --calibrate row (the first includes the compile)")
+    be.add_argument("--calibrate-horizons", type=_num(0, 600, "s", "--calibrate-horizons", lo_open=True), nargs="+",
+                    default=None, metavar="S", help="one --calibrate row for each of these horizons, s (default: the "
+                    "spec's last, its longest generation)")
     be.add_argument("--out", default=None, help="results JSON (default benchmarks/results/<date>-<device>.json)")
     be.add_argument("--quiet", action="store_true")
     _add_precision(be)

@@ -114,6 +114,40 @@ def test_tiny_search_runs_and_resumes(tmp_path):
     assert best.outcome.stall_window_s == 0.0  # the search-only stall rule is not carried into it
 
 
+def test_outputs_are_written_beside_the_next_generation_in_order_and_their_errors_stop_the_search(tmp_path,
+                                                                                                 monkeypatch):
+    """A generation's outputs are written on the writer thread while the next generation runs, one after
+    another in generation order, each from its own generation's state; the search returns with the last
+    written; a write that fails stops the search with its error."""
+    import pickle
+    import threading
+
+    p = tmp_path / "tiny.toml"
+    p.write_text(_tiny_spec("[0.3]").replace("max_generations = 1", "max_generations = 3"))
+    seen, real = [], calibrate._write_outputs
+
+    def spy(out, st, calib, plot, blob):
+        seen.append((threading.current_thread().name, st["history"][-1]["generation"], len(st["history"]),
+                     pickle.loads(blob)["generation"], plot))
+        real(out, st, calib, plot, blob)
+
+    monkeypatch.setattr(calibrate, "_write_outputs", spy)
+    calibrate.calibrate(p, tmp_path / "run", log=lambda m: None)
+    assert [s[1:4] for s in seen] == [(1, 1, 1), (2, 2, 2), (3, 3, 3)]
+    assert all(s[0].startswith("mjx-walker-calibrate-outputs") for s in seen)
+    assert seen[0][4] and seen[-1][4]  # convergence.png after the first generation and at the end
+    assert len(list(csv.DictReader(open(tmp_path / "run" / "history.csv")))) == 3
+    with open(tmp_path / "run" / "state.pkl", "rb") as fh:
+        assert pickle.load(fh)["generation"] == 3
+
+    def broken(out, st, calib, plot, blob):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(calibrate, "_write_outputs", broken)
+    with pytest.raises(OSError, match="disk full"):
+        calibrate.calibrate(p, tmp_path / "run2", log=lambda m: None)
+
+
 def test_model_sections_cannot_be_searched(tmp_path):
     """Body, joint and sim values define the compiled model shared by a batch: searching one is refused."""
     p = _write(tmp_path, '\n[[param]]\nkey = "body.thigh_length_m"\nkind = "set"\nlo = 0.3\nhi = 0.4\n')
@@ -360,3 +394,10 @@ def test_bench_calibrate_row_times_generations_at_the_last_horizon(tmp_path):
     assert len(row["generation_s_each"]) == 2 and row["generation_s"] == row["generation_s_each"][1] > 0
     assert row["overrides"]["outcome.stall_window_s"] == 1.0
     assert p.read_text() == text
+    # one row a horizon, each in the modes the search gives it (one below modes_from_horizon_s)
+    assert main(["bench", "--batches", "--mujoco-c", "0", "--calibrate", str(p), "--calibrate-horizons", "0.2", "0.4",
+                 "--generations", "2", "--out", str(out), "--quiet"]) == 0
+    rows = json.loads(out.read_text())
+    assert [(r["horizon_s"], r["n_modes"], r["batch"]) for r in rows] == [(0.2, 1, 4), (0.4, 4, 16)]
+    with pytest.raises(SystemExit):
+        main(["bench", "--batches", "--calibrate", str(p), "--calibrate-horizons", "0", "--out", str(out)])

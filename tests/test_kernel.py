@@ -153,6 +153,12 @@ def test_pallas_backend_needs_the_planar_dynamics():
 
 def test_block_size_is_a_power_of_two_from_a_warp():
     assert [block_size(n) for n in (1, 32, 33, 100, 128, 5000)] == [32, 32, 64, 128, 128, 128]
+    # with 132 multiprocessors (an H100): halved while the blocks fill fewer than half of them
+    assert [block_size(n, units=132) for n in (1, 100, 2048, 4096, 8448, 8449, 16164, 65536)] == \
+        [32, 32, 32, 32, 128, 128, 128, 128]
+    assert block_size(4224, units=132) == 64 and block_size(4223, units=132) == 64 and block_size(2112, units=132) == 32
+    from mjx_walker.engine.kernel import default_block, gpu_units
+    assert gpu_units() is None and default_block(2048) == 128  # the CPU: no multiprocessors to fill
 
 
 @pytest.mark.slow
@@ -228,6 +234,35 @@ def test_fused_rollout_keeps_one_bucket_and_reorders_it_in_place():
     assert len(set(ref.info["batch_sizes"])) > 1 and set(got.info["batch_sizes"]) == {n}
     assert got.info["compactions"] == 1
     assert_trees_equal(ref.state, got.state, atol=1e-8)
+
+
+@pytest.mark.slow
+def test_fused_rollout_queues_each_chunk_ahead_with_the_same_results():
+    """A fused rollout with a recorder and no compaction launches each chunk before waiting for the one before
+    it; its states, records and chunks equal those of the same rollout waiting for each chunk, and the XLA
+    backend's. Every case ends inside the fourth of eight chunks, so the fifth, queued already, is dropped."""
+    from mjx_walker import engine
+
+    cfg = config.load_config(None, FAST)
+    fused = walker.make_walker(config.load_config(None, dict(FAST, **{"sim.backend": "pallas"})))
+    w = walker.make_walker(cfg)
+    n = 40
+    p, s = _cases(cfg, w, n, push_s=0.05)
+    p = p.replace(stop_step=(60 + 3 * np.arange(n)).astype(np.int32))  # the last ends at step 177
+    kw = dict(chunk_steps=50, recorder=Recorder(10, lean_sample, cases=(0, 5, n - 1)))
+    ref = engine.rollout(w, p, s, 400, **kw)
+    ahead = engine.rollout(fused, p, s, 400, **kw)
+    waited = engine.rollout(fused, p, s, 400, queue_ahead=False, **kw)
+    assert ref.info["chunks"] == ahead.info["chunks"] == waited.info["chunks"] == 4
+    assert (ahead.info["queued_ahead"], ahead.info["dropped"]) == (4, 1)
+    assert (waited.info["queued_ahead"], waited.info["dropped"]) == (0, 0)
+    assert_trees_equal(waited.state, ahead.state, atol=0)
+    assert_trees_equal(waited.records, ahead.records, atol=0)
+    assert_trees_equal(ref.state, ahead.state, atol=1e-8)
+    assert_trees_equal(ref.records, ahead.records, atol=1e-8)
+    assert np.asarray(ahead.records["step"]).shape == (3, 20)
+    with pytest.raises(ValueError, match="queue_ahead"):
+        engine.rollout(fused, p, s, 400, chunk_steps=50, compact=True, queue_ahead=True)
 
 
 _LOWER = r"""

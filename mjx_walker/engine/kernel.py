@@ -230,9 +230,30 @@ def _opaque(v):
                                            result_shape_dtypes=[jax.ShapeDtypeStruct(v.shape, v.dtype)])[0]
 
 
-def block_size(cases: int, limit: int = 128) -> int:
-    """Cases per program: the batch rounded up to a power of two, from 32 (a warp) up to ``limit``."""
-    return max(32, min(limit, 1 << max(0, math.ceil(math.log2(max(cases, 1))))))
+def block_size(cases: int, limit: int = 128, units: int | None = None) -> int:
+    """Cases per program: the batch rounded up to a power of two, from 32 (a warp) up to ``limit``; with
+    ``units`` (the GPU's multiprocessors), halved (down to 32) while the blocks would fill fewer than half of
+    them.
+
+    Why: a block's step takes about as long with 32 cases as with 128 (each warp of a block issues on its own
+    scheduler of one multiprocessor), so where the batch is too small to fill the GPU (a calibration's 2,048
+    cases are 16 blocks of 128 for 132 multiprocessors on an H100), smaller blocks spread its cases over more
+    multiprocessors, and a block whose cases have all ended stops sooner."""
+    blk = max(32, min(limit, 1 << max(0, math.ceil(math.log2(max(cases, 1))))))
+    while units and blk > 32 and 2 * -(-cases // blk) < units:
+        blk //= 2
+    return blk
+
+
+def gpu_units() -> int | None:
+    """The first device's multiprocessors where it is a GPU that tells (``Device.core_count``), else None."""
+    d = jax.devices()[0]
+    return getattr(d, "core_count", None) if d.platform == "gpu" else None
+
+
+def default_block(cases: int) -> int:
+    """The fused kernel's cases per program for a batch of ``cases`` on this process's devices."""
+    return block_size(cases, units=gpu_units())
 
 
 def holds(x, value) -> bool:
@@ -257,7 +278,7 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
                      poly_math: bool = True, constants: dict[int, np.ndarray] | None = None):
     """``(p, s, snap) -> (s, snap, records)``: ``make_chunk``'s chunk as one Pallas kernel (module doc).
 
-    ``block``: cases per program (None: :func:`block_size`); ``interpret``: Pallas interpret mode (None:
+    ``block``: cases per program (None: :func:`default_block`); ``interpret``: Pallas interpret mode (None:
     on a CPU); ``poly_math``: float32 sin / cos / tanh as branch-free polynomials (``lanes.POLY``: error
     below 3e-7, against libdevice's ~300 instructions a call, which dominate the kernel's compile);
     float64 is unaffected; ``constants``: ``{parameter leaf index: one case's value}`` (:func:`uniform_leaves`)
@@ -277,7 +298,7 @@ def make_fused_chunk(w: walker.Walker, chunk_steps: int, recorder: Recorder | No
         n = int(s.step.shape[0])
         if n == 0:  # no case: no kernel (the XLA chunk handles empty arrays)
             return make_chunk(w, chunk_steps, recorder, tuple(lags))(p, s, snap)
-        blk = block or block_size(n)
+        blk = block or default_block(n)
         nblocks = -(-n // blk)
         case = lambda t: jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), t)
         carry_in = (s, snap)

@@ -16,6 +16,9 @@ chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap
   (``sim.backend = "pallas"``) the batch keeps its size and its cases are reordered on the device,
   the running ones first, so one program serves the whole rollout and the kernel's blocks of ended
   cases stop (``engine.kernel``);
+- queue ahead: with the fused backend, a rollout that neither compacts nor checkpoints (a calibration's
+  generation, the steady states) launches each chunk before waiting for the one before it, so the host's
+  work between chunks (outcomes, records, progress) runs beside the device's;
 - checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
   SIGTERM; ``rollout(..., checkpoint=path, resume=True)`` continues from it and ends with the same arrays as an
   uninterrupted run (same chunks, same batch shapes, same lanes);
@@ -91,7 +94,9 @@ class RolloutResult:
         contact (or None); records: dict of arrays (case, sample, ...) or None; info: timings and counts
         (``compile_s``, ``run_s``, ``wall_s``, ``chunks``, ``compactions``, ``steps_computed`` (case-steps the device
         stepped, padding and frozen cases included), ``steps_decided`` (case-steps the cases needed),
-        ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``); chunk_states: with
+        ``batch_sizes``, ``devices``, ``blocks``, ``resumed_at_chunk``, ``queued_ahead`` (chunks launched before
+        the host waited for the one before), ``dropped`` (1 where the last of them was dropped unread: every
+        case had ended)); chunk_states: with
         ``chunk_states=True``, the state after each chunk (:class:`ChunkStates`), else None.
     """
 
@@ -290,7 +295,7 @@ def _new_info(devices: Devices, k0: int, t_wall: float) -> dict:
     return {"compile_s": 0.0, "run_s": 0.0, "chunks": 0, "steps_computed": 0, "batch_sizes": [],
             "devices": [str(d) for d in devices.devices], "blocks": 1, "resumed_at_chunk": k0,
             "transfer_s": 0.0, "chunk_run_s": [], "active_per_chunk": [], "start_t": t_wall, "chunk_end_t": [],
-            "compactions": 0, "chunk_phases": []}
+            "compactions": 0, "chunk_phases": [], "queued_ahead": 0, "dropped": 0}
 
 
 def _note_chunk(info: dict, run_s: float, n: int, chunk_steps: int) -> None:
@@ -313,9 +318,9 @@ def _scattered(ended: np.ndarray, n_active: int) -> bool:
     """Whether the fused kernel's running cases would fill at most half as many blocks of its cases put
     first as they touch where they are (then the rollout reorders its one bucket in place: blocks whose
     cases have all ended stop stepping, ``engine.kernel``, so fewer blocks hold the GPU's work)."""
-    from mjx_walker.engine.kernel import block_size
+    from mjx_walker.engine.kernel import default_block
 
-    blk = block_size(len(ended))
+    blk = default_block(len(ended))
     touched = len(np.unique(np.flatnonzero(~ended) // blk))
     return 2 * max(1, -(-n_active // blk)) <= touched
 
@@ -349,7 +354,8 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
             resume: bool = False, fingerprint: str = "", max_block: int | None = None, devices=None,
             stop_when_done: bool = True, interrupt_after_chunks: int | None = None,
             min_bucket: int | None = None, unroll: int = 1, precompile: bool = False,
-            programs: Programs | None = None, chunk_states: bool = False) -> RolloutResult:
+            programs: Programs | None = None, chunk_states: bool = False,
+            queue_ahead: bool | None = None) -> RolloutResult:
     """Advance a batch of cases by up to ``steps`` steps (see module docstring).
 
     Args:
@@ -375,12 +381,18 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         started before the steady states were run); None: a fresh one.
       chunk_states: keep every case's state after each chunk (``RolloutResult.chunk_states``; a small
         batch's: the steady states. Not with ``compact`` or a checkpoint).
+      queue_ahead: launch each chunk before waiting for the one before it (None: with the fused backend where
+        the rollout neither compacts nor checkpoints; True is refused with ``compact`` or a checkpoint, whose
+        decisions between chunks need the chunk before).
       interrupt_after_chunks: for tests, raise KeyboardInterrupt after this many chunks.
     Returns:
       :class:`RolloutResult`.
     """
     if (recorder is not None or chunk_states) and (compact or checkpoint is not None):
         raise ValueError("recorded rollouts (a recorder, chunk states) are neither compacted nor checkpointed")
+    if queue_ahead and (compact or checkpoint is not None):
+        raise ValueError("queue_ahead: not with compact or a checkpoint (each decides between chunks on the chunk "
+                         "before)")
     t_wall = time.perf_counter()
     if chunk_steps is None:
         chunk_steps = default_chunk(steps, w.dt, recorder)
@@ -410,13 +422,20 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         hb.ahead_permute(bp, bs, bsn)
     records = []
     kept = [] if chunk_states else None  # (no compaction: the bucket's rows are the cases, in order)
+    # The fused backend's rollouts that neither compact nor checkpoint queue each chunk behind the one running,
+    # before waiting for it: the device never waits for the host's bookkeeping between chunks (outcomes, records,
+    # progress). A chunk queued after every case has ended is dropped unread (its blocks stop at once).
+    ahead = (fused and not compact and ckpt is None) if queue_ahead is None else queue_ahead
+    pending = None
     last_ckpt = time.perf_counter()
     try:
         with _SigtermAsInterrupt(ckpt is not None):
             while k < n_chunks:
                 t0, c0 = time.perf_counter(), info["compile_s"]
-                bs, bsn, rec = stepper(bp, bs, bsn)
+                bs, bsn, rec = pending if pending is not None else stepper(bp, bs, bsn)
                 bs, bsn = pl.devices.fix(bs), pl.devices.fix(bsn)
+                pending = stepper(bp, bs, bsn) if ahead and k + 1 < n_chunks else None
+                info["queued_ahead"] += pending is not None
                 t_call = time.perf_counter()
                 ended, step_now = _ended(hb.p, hb.cur_idx, bs)  # waits for the chunk
                 t_wait = time.perf_counter()
@@ -438,6 +457,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 t_host = time.perf_counter()
                 if stop_when_done and n_active == 0:
                     info["chunk_phases"].append(_phases(t0, t_call, t_wait, t_host, t_host))
+                    info["dropped"] = int(pending is not None)  # queued behind the last, every case ended
                     break
                 target = min(sz for sz in pl.sizes if sz >= max(n_active, 1))
                 if compact and fused and _scattered(ended, n_active):

@@ -109,20 +109,22 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=(), writer=None)
     return row
 
 
-def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None) -> dict:
-    """The ``calibrate`` row: ``generations`` generations of the search ``spec_path`` at its last horizon from the
-    first generation (so every generation simulates the same: the whole population in every counted mode),
-    with the walker ``overrides`` (``--set``) added to the spec's own; the first generation's wall includes the
-    compile, the later ones' are the generation time."""
+def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None, horizon_s: float | None = None) -> dict:
+    """The ``calibrate`` row: ``generations`` generations of the search ``spec_path`` at its last horizon (or
+    ``horizon_s``) from the first generation (so every generation simulates the same: the whole population in
+    the modes of that horizon), with the walker ``overrides`` (``--set``) added to the spec's own; the first
+    generation's wall includes the compile, the later ones' are the generation time."""
     import csv
     import dataclasses
 
     from mjx_walker.experiments import calibrate
 
     calib = calibrate.load_spec(spec_path)
-    h = calib.spec.horizons_s[-1]
+    h = calib.spec.horizons_s[-1] if horizon_s is None else float(horizon_s)
+    # the modes of that horizon in the search (from the last horizon's: all four, whatever modes_from_horizon_s)
+    modes_from = calib.spec.modes_from_horizon_s if horizon_s is not None else min(calib.spec.modes_from_horizon_s, h)
     spec = dataclasses.replace(calib.spec, max_generations=generations, horizons_s=(h,),
-                               modes_from_horizon_s=min(calib.spec.modes_from_horizon_s, h), stop_on_accept=False,
+                               modes_from_horizon_s=modes_from, stop_on_accept=False,
                                overrides={**calib.spec.overrides, **overrides})
     calib = dataclasses.replace(calib, spec=spec)
     with tempfile.TemporaryDirectory(prefix="bench-calibrate-") as d:
@@ -247,7 +249,7 @@ def _fmt(v) -> str:
 
 def table(rows: list[dict]) -> str:
     cols = ["engine", "dynamics", "backend", "device", "dtype", "dt_s", "batch", "steps_per_s", "us_per_step",
-            "case_s_decided_per_wall_s", "fig5_wall_s", "generation_s", "compile_s", "peak_bytes", "outcome_agreement", "ratio"]
+            "case_s_decided_per_wall_s", "fig5_wall_s", "horizon_s", "generation_s", "compile_s", "peak_bytes", "outcome_agreement", "ratio"]
     lines = [" | ".join(cols), " | ".join("---" for _ in cols)]
     for r in rows:
         lines.append(" | ".join(_fmt(r.get(c)) for c in cols))
@@ -328,9 +330,10 @@ def _main(args, out: Path, writer) -> list[dict]:
         log(table(rows[-1:]))
         save()
     if getattr(args, "calibrate", None):
-        rows.append(calibrate_row(args.calibrate, args.generations, overrides, None if args.quiet else log))
-        log(table(rows[-1:]))
-        save()
+        for h in getattr(args, "calibrate_horizons", None) or [None]:
+            rows.append(calibrate_row(args.calibrate, args.generations, overrides, None if args.quiet else log, h))
+            log(table(rows[-1:]))
+            save()
     for n in getattr(args, "cpu_devices", None) or []:
         rows.append(cpu_row(getattr(args, "cpu_batch", 256), args.seconds, n, overrides))
         log(table(rows[-1:]))

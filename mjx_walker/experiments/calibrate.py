@@ -367,17 +367,10 @@ class Job:
     push_s: float = 0.1
 
 
-def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, record_interval_s: float,
-                  progress=None, programs: dict | None = None, tracking: bool = True) -> tuple[list[dict], dict]:
-    """Run every job in one batched rollout (the engine); per job: survival, outcome, metrics if asked.
-
-    ``t_survived`` counts from t = 0 (settling included) up to ``settle + horizon``; for a pushed job
-    ``t_after_push`` counts from the push onset. ``programs``: a dict the rollout's
-    :class:`engine.Programs` are kept in between calls, by setup (a search's generations then trace,
-    lower and load their program once); the caller closes them. ``tracking``: also the metrics' tracking
-    RMS (``analysis.gait_metrics``; a search's generations leave it out: no objective term or bar reads it).
-    """
-    t0 = time.perf_counter()
+def job_batch(w: walker.Walker, jobs: list[Job], record_last_s: float, record_interval_s: float):
+    """The batch of ``jobs`` for one rollout: ``(p, s, total, recorder)``, parameters and initial states (host
+    arrays, case axis first), the steps to run (whole record intervals) and what to record (None: no job
+    asks for metrics). Raises ConfigError where a job's config differs from the compiled model ``w``."""
     dt = w.dt
     for i, j in enumerate(jobs):
         diff = body.model_differences(j.cfg, w.key)
@@ -413,6 +406,23 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     rec_cases = [i for i, j in enumerate(jobs) if j.metrics]
     rec_from = max(0, total - steps_of("record_last_s", record_last_s, dt) - int(round(1.0 / dt)))
     rec = engine.Recorder(every, engine.lean_sample, from_step=rec_from, cases=tuple(rec_cases)) if rec_cases else None
+    return p, s, total, rec
+
+
+def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, record_interval_s: float,
+                  progress=None, programs: dict | None = None, tracking: bool = True) -> tuple[list[dict], dict]:
+    """Run every job in one batched rollout (the engine); per job: survival, outcome, metrics if asked.
+
+    ``t_survived`` counts from t = 0 (settling included) up to ``settle + horizon``; for a pushed job
+    ``t_after_push`` counts from the push onset. ``programs``: a dict the rollout's
+    :class:`engine.Programs` are kept in between calls, by setup (a search's generations then trace,
+    lower and load their program once); the caller closes them. ``tracking``: also the metrics' tracking
+    RMS (``analysis.gait_metrics``; a search's generations leave it out: no objective term or bar reads it).
+    """
+    t0 = time.perf_counter()
+    dt = w.dt
+    p, s, total, rec = job_batch(w, jobs, record_last_s, record_interval_s)
+    rec_cases = list(rec.cases) if rec is not None else []
     chunk = engine.default_chunk(total, dt, rec)
     t1 = time.perf_counter()
     res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=rec, progress=progress,
@@ -444,7 +454,8 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     info = {"cases": len(jobs), "wall_s": res.info["wall_s"], "run_s": res.info["run_s"],
             "sim_s_per_wall_s": res.info["steps_computed"] * dt / max(res.info["wall_s"], 1e-9),
             # where the evaluation's time went: the batch made, the rollout, the gait measured
-            "prepare_s": t1 - t0, "rollout_s": t2 - t1, "metrics_s": time.perf_counter() - t2}
+            "prepare_s": t1 - t0, "rollout_s": t2 - t1, "metrics_s": time.perf_counter() - t2,
+            "rollout": res.info}  # the rollout's own (its chunks' phases among them)
     return out, info
 
 
@@ -762,6 +773,7 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
                                                                           and st.get("accepted"))
 
     kept: dict = {}  # the generations' programs, by setup
+    writer = _Writer()
     try:
         while any(searching(i) for i in range(len(states))):
             live = [i for i in range(len(states)) if searching(i)]
@@ -773,14 +785,15 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
             info["ask_s"] = t_ask
             per = _per_candidate(calibs, owners, results)
             wall = time.perf_counter() - t_start
+            writer.check()  # the last generation's outputs, written beside this one's rollout
             for i in live:
                 st = states[i]
                 _tell(calibs[i], st, asked[i], [per[(i, c_i)] for c_i in range(len(asked[i][0]))], info, wall,
                       log if len(specs) == 1 else (lambda msg, s=names[i]: log(f"{s}: {msg}")))
-                _write_outputs(dirs[i], st, calibs[i])
-                blob = pickle.dumps(st)
-                outputs.atomic_write(dirs[i] / "state.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
+                writer.submit(_outputs_of(dirs[i], st, calibs[i]))
+        writer.check()
     finally:
+        writer.close()  # (after an interrupt too: the last finished generation's files are complete)
         for prog in kept.values():
             prog.close(wait=False)
     return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
@@ -817,7 +830,46 @@ time has passed since it was last drawn, and at the end (or acceptance): drawing
 third of a fast search's generation."""
 
 
-def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
+class _Writer:
+    """One thread that writes the searches' outputs, in order, while the next generation runs (writing them,
+    and now and then drawing convergence.png, held up each generation's start)."""
+
+    def __init__(self):
+        import concurrent.futures
+
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mjx-walker-calibrate-outputs")
+        self._futures: list = []
+
+    def submit(self, write) -> None:
+        self._futures.append(self._pool.submit(write))
+
+    def check(self) -> None:
+        """Wait for the writes submitted so far; a write's error is raised here."""
+        futures, self._futures = self._futures, []
+        for f in futures:
+            f.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
+
+
+def _outputs_of(out: Path, st: dict, calib: Calibration):
+    """One search's outputs after a generation, as a call that writes them (:func:`_write_outputs`): what it
+    writes is taken now (the search's state moves on while they are written)."""
+    # (drawn first after the first generation of this state: the file of an earlier one may still be being written)
+    plot = ("plot_wall_s" not in st or st["wall_s"] - st["plot_wall_s"] >= PLOT_EVERY_S
+            or st["generation"] >= calib.spec.max_generations or st.get("accepted") is not None)
+    if plot:
+        st["plot_wall_s"] = st["wall_s"]
+    blob = pickle.dumps(st)
+    # the history's rows and the best and accepted records are not changed after their generation
+    now = {"history": list(st["history"]), "best": st["best"], "accepted": st.get("accepted"), "seed": st["seed"]}
+    return lambda: _write_outputs(out, now, calib, plot, blob)
+
+
+def _write_outputs(out: Path, st: dict, calib: Calibration, plot: bool, blob: bytes) -> None:
+    """history.csv, best.toml / .json (and accepted.*), convergence.png if ``plot``, then the search's state
+    ``blob`` as state.pkl (last: a resume starts from a generation whose outputs are all written)."""
     hist = st["history"]
     with open(out / "history.csv", "w", newline="") as fh:
         wr = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in hist for k in r)))  # rows may gain keys
@@ -839,13 +891,12 @@ def _write_outputs(out: Path, st: dict, calib: Calibration) -> None:
                      f"{acc['generation']}, {acc['n_accepted_in_generation']} of the generation's candidates accepted, "
                      f"this one the lowest J = {acc['J']:.4f}; every mode walked {acc['horizon_s']} s after "
                      f"{calib.spec.settle_s} s of settling, every gait bar met in every mode.\n")
-    if (st["wall_s"] - st.get("plot_wall_s", 0.0) >= PLOT_EVERY_S or st["generation"] >= calib.spec.max_generations
-            or acc is not None or not (out / "convergence.png").exists()):
-        st["plot_wall_s"] = st["wall_s"]
+    if plot:
         try:  # now and then (history.csv holds every number), and at the end
             _plot_history(hist, out / "convergence.png")
         except ImportError:  # pragma: no cover - an image without matplotlib
             pass
+    outputs.atomic_write(out / "state.pkl", lambda tmp: Path(tmp).write_bytes(blob))
 
 
 GAIT_BARS = {"cycle_s": (0.95, 1.05), "duty_factor": (0.56, 0.62), "speed_m_s": (1.27, 1.57),
