@@ -31,8 +31,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def generation_batch(spec_path: str, overrides: dict, population: int | None = None, horizon_s: float | None = None):
-    """The walker, batch and recorder of the search's first generation at its last horizon (bench's row;
+def generation_batch(spec_path: str, overrides: dict, population: int | None = None, horizon_s: float | None = None,
+                     after: int = 0):
+    """The walker, batch and recorder of the search's generation ``after + 1`` at its last horizon (bench's row;
     ``population``, ``horizon_s``: other sizes, for a quick check)."""
     from mjx_walker import config as config_mod
     from mjx_walker.experiments import calibrate
@@ -44,7 +45,15 @@ def generation_batch(spec_path: str, overrides: dict, population: int | None = N
                                stop_on_accept=False, overrides={**calib.spec.overrides, **overrides},
                                population=population or calib.spec.population)
     calib = dataclasses.replace(calib, spec=spec)
-    st = calibrate._fresh(calib, spec.seed)
+    if after:  # the search's first generations run first: a later generation has more walkers to the end
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="calibration-rollout-") as d:
+            calibrate.calibrate([dataclasses.replace(calib, spec=dataclasses.replace(spec, max_generations=after))], d,
+                                log=lambda m: None)
+            st = calibrate._load_states(calib, [spec.seed], [Path(d)], True, lambda m: None)[0]
+    else:
+        st = calibrate._fresh(calib, spec.seed)
     jobs, _, _ = calibrate._ask([calib], [st], [0])
     w = walker.make_walker(config_mod.config_from_dict(
         calibrate.candidate_dict(calib, calib.base, calibrate.x0_of(calib, calib.base))))
@@ -75,8 +84,13 @@ def engine_rows(w, p, s, total, rec, repeats: int) -> list[dict]:
                          "median_call_ms": 1e3 * float(np.median(ph[:, 0])), "median_wait_ms": 1e3 * float(np.median(ph[:, 1])),
                          "median_host_ms": 1e3 * float(np.median(ph[:, 2])), "sum_host_s": float(ph[:, 2:].sum()),
                          "chunk_run_s": res.info["chunk_run_s"],
-                         "active_per_chunk": res.info["active_per_chunk"], "walking": int(np.sum(np.asarray(res.state.outcome) == 0))})
-            print(json.dumps({k: v for k, v in rows[-1].items() if k not in ("chunk_run_s", "active_per_chunk")}),
+                         "active_per_chunk": res.info["active_per_chunk"], "chunk_phases": res.info["chunk_phases"],
+                         "setup_s": res.info["loop_start_t"] - res.info["start_t"],
+                         "loop_s": res.info["loop_end_t"] - res.info["loop_start_t"],
+                         "finish_s": res.info["start_t"] + res.info["wall_s"] - res.info["loop_end_t"],
+                         "phase_sums_s": np.asarray(res.info["chunk_phases"]).sum(0).round(4).tolist(),
+                         "queued_ahead_n": res.info["queued_ahead"], "walking": int(np.sum(np.asarray(res.state.outcome) == 0))})
+            print(json.dumps({k: v for k, v in rows[-1].items() if k not in ("chunk_run_s", "active_per_chunk", "chunk_phases")}),
                   flush=True)
     finally:
         prog.close(wait=False)
@@ -139,17 +153,19 @@ def main() -> None:
     ap.add_argument("--engine-repeats", type=int, default=3)
     ap.add_argument("--population", type=int, default=None, help="another population (a quick check)")
     ap.add_argument("--horizon", type=float, default=None, help="another horizon, s (a quick check)")
+    ap.add_argument("--after", type=int, default=0, help="generations of the search run first (0: the first)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     from mjx_walker import cli
     from mjx_walker.experiments import bench
 
     overrides = cli._overrides(args.set)
-    w, p, s, total, rec = generation_batch(args.spec, overrides, args.population, args.horizon)
+    w, p, s, total, rec = generation_batch(args.spec, overrides, args.population, args.horizon, args.after)
     print(f"{int(np.shape(s.step)[0])} cases, {total} steps, dt {w.dt}, backend {w.backend}", flush=True)
     rows = engine_rows(w, p, s, total, rec, args.engine_repeats)
     recorders = {"with": [True], "without": [False], "both": [True, False]}[args.recorder]
-    rows += kernel_rows(w, p, s, rec, args.blocks, args.chunks, recorders, args.repeats)
+    if args.blocks:
+        rows += kernel_rows(w, p, s, rec, args.blocks, args.chunks, recorders, args.repeats)
     print(f"\n{'what':8s} {'ahead':>5s} {'block':>5s} {'chunk':>6s} {'rec':>5s} {'wall s':>7s} {'ms/chunk':>9s} "
           f"{'us/step':>8s}")
     for r in rows:

@@ -86,7 +86,7 @@ def main() -> None:
 
     from mjx_walker import engine
     from mjx_walker.engine.chunk import make_chunk
-    from mjx_walker.engine.kernel import block_size, make_fused_chunk
+    from mjx_walker.engine.kernel import default_block, make_fused_chunk
     from mjx_walker.model import walker
 
     cfg, w, doc = setup(a.config, a.set)
@@ -144,7 +144,7 @@ def main() -> None:
                     continue
                 walking = int(jnp.sum(x.outcome == 0))  # cases still walking at the end of the timed launches
                 row = {"backend": backend, "cases": n, "walking_at_end": walking,
-                       "block": blk or (block_size(n) if backend == "pallas" else None),
+                       "block": blk or (default_block(n) if backend == "pallas" else None),
                        "steps_per_launch": a.steps, "first_call_s": first, "launch_s": run,
                        "us_per_step": 1e6 * run / a.steps, "steps_per_s": n * a.steps / run}
                 doc["rows"].append(row)

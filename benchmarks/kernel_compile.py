@@ -52,12 +52,12 @@ def main() -> None:
 
     from mjx_walker import engine
     from mjx_walker.engine.chunk import make_chunk
-    from mjx_walker.engine.kernel import block_size, make_fused_chunk
+    from mjx_walker.engine.kernel import default_block, make_fused_chunk
     from mjx_walker.model import walker
 
     cfg, w, doc = setup(a.config, a.set)
     doc.update(backend=a.backend, math=a.math if a.backend == "pallas" else None, steps=a.steps, cases=a.cases,
-               block=(a.block or block_size(a.cases)) if a.backend == "pallas" else None,
+               block=(a.block or default_block(a.cases)) if a.backend == "pallas" else None,
                constants=a.constants if a.backend == "pallas" else None)
 
     def save(**kw):

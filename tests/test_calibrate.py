@@ -148,6 +148,18 @@ def test_outputs_are_written_beside_the_next_generation_in_order_and_their_error
         calibrate.calibrate(p, tmp_path / "run2", log=lambda m: None)
 
 
+def test_the_outputs_writer_reports_a_write_that_failed_unchecked_when_it_closes():
+    """After an interrupt the search closes its writer without checking it: a failed write is a warning then."""
+    w = calibrate._Writer()
+
+    def fail():
+        raise OSError("disk full")
+
+    w.submit(fail)
+    with pytest.warns(RuntimeWarning, match="not written: OSError: disk full"):
+        w.close()
+
+
 def test_model_sections_cannot_be_searched(tmp_path):
     """Body, joint and sim values define the compiled model shared by a batch: searching one is refused."""
     p = _write(tmp_path, '\n[[param]]\nkey = "body.thigh_length_m"\nkind = "set"\nlo = 0.3\nhi = 0.4\n')

@@ -17,6 +17,7 @@ from hypothesis import given, settings, strategies as st
 from mjx_walker.config import walker_config as config
 from mjx_walker.config.walker_config import ConfigError
 from mjx_walker.engine import lanes
+from mjx_walker.engine.checkpoint import RolloutInterrupted
 from mjx_walker.engine.chunk import Recorder, lean_sample, make_chunk
 from mjx_walker.engine.kernel import block_size, make_fused_chunk
 from mjx_walker.engine.loop import batch, init_batch
@@ -158,7 +159,8 @@ def test_block_size_is_a_power_of_two_from_a_warp():
         [32, 32, 32, 32, 128, 128, 128, 128]
     assert block_size(4224, units=132) == 64 and block_size(4223, units=132) == 64 and block_size(2112, units=132) == 32
     from mjx_walker.engine.kernel import default_block, gpu_units
-    assert gpu_units() is None and default_block(2048) == 128  # the CPU: no multiprocessors to fill
+    if jax.devices()[0].platform == "cpu":
+        assert gpu_units() is None and default_block(2048) == 128  # the CPU: no multiprocessors to fill
 
 
 @pytest.mark.slow
@@ -213,7 +215,7 @@ def test_fused_kernel_records_and_stops_blocks_whose_cases_ended():
 
 
 @pytest.mark.slow
-def test_fused_rollout_keeps_one_bucket_and_reorders_it_in_place():
+def test_fused_rollout_keeps_one_bucket_and_reorders_it_in_place(tmp_path, monkeypatch):
     """With the fused backend, a compacting rollout runs one program: its batch keeps its size, the cases
     still running are put first when they are spread over twice the blocks they need, and the results
     equal the XLA backend's compacting rollout (cases are independent, so order changes nothing)."""
@@ -230,10 +232,36 @@ def test_fused_rollout_keeps_one_bucket_and_reorders_it_in_place():
     p = p.replace(stop_step=np.where(k % 20 == 0, 400, 55 + k % 40).astype(np.int32))
     kw = dict(chunk_steps=50, compact=True, min_bucket=8)
     ref = engine.rollout(w, p, s, 400, **kw)
-    got = engine.rollout(fused, p, s, 400, **kw)
+    got = engine.rollout(fused, p, s, 400, **kw)  # each chunk queued ahead: the reorder applies to the next one
+    waited = engine.rollout(fused, p, s, 400, queue_ahead=False, **kw)  # the reorder applies to the chunk it saw
     assert len(set(ref.info["batch_sizes"])) > 1 and set(got.info["batch_sizes"]) == {n}
-    assert got.info["compactions"] == 1
+    assert got.info["compactions"] == waited.info["compactions"] == 1
+    assert got.info["queued_ahead"] == 7 and waited.info["queued_ahead"] == 0
     assert_trees_equal(ref.state, got.state, atol=1e-8)
+    assert_trees_equal(waited.state, got.state, atol=0)  # a case's lane changes nothing of its results
+
+    # checkpointed after every chunk (the one after chunk 2 while chunk 3, queued behind it, is reordered already),
+    # interrupted after chunk 3; resumed from each saved chunk: the same batch
+    import shutil
+
+    from mjx_walker.engine import loop
+
+    ck, saved, real_save = tmp_path / "ck.npz", {}, loop.ckpt_mod.save
+
+    def keep(path, fingerprint, s_, snap, cur_idx, n_valid, k):
+        real_save(path, fingerprint, s_, snap, cur_idx, n_valid, k)
+        saved[k] = tmp_path / f"ck-{k}.npz"
+        shutil.copy(path, saved[k])
+
+    monkeypatch.setattr(loop.ckpt_mod, "save", keep)
+    with pytest.raises(RolloutInterrupted, match="after chunk 3 of 8"):
+        engine.rollout(fused, p, s, 400, checkpoint=ck, checkpoint_s=0.0, interrupt_after_chunks=3, **kw)
+    assert sorted(saved) == [1, 2, 3]
+    for k_ in (2, 3):
+        shutil.copy(saved[k_], ck)
+        resumed = engine.rollout(fused, p, s, 400, checkpoint=ck, resume=True, **kw)
+        assert resumed.info["resumed_at_chunk"] == k_
+        assert_trees_equal(got.state, resumed.state, atol=0)
 
 
 @pytest.mark.slow
@@ -261,8 +289,8 @@ def test_fused_rollout_queues_each_chunk_ahead_with_the_same_results():
     assert_trees_equal(ref.state, ahead.state, atol=1e-8)
     assert_trees_equal(ref.records, ahead.records, atol=1e-8)
     assert np.asarray(ahead.records["step"]).shape == (3, 20)
-    with pytest.raises(ValueError, match="queue_ahead"):
-        engine.rollout(fused, p, s, 400, chunk_steps=50, compact=True, queue_ahead=True)
+    with pytest.raises(ValueError, match="queue_ahead"):  # the XLA backend's compaction needs the chunk before
+        engine.rollout(w, p, s, 400, chunk_steps=50, compact=True, queue_ahead=True)
 
 
 _LOWER = r"""

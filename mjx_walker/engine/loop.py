@@ -16,9 +16,9 @@ chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap
   (``sim.backend = "pallas"``) the batch keeps its size and its cases are reordered on the device,
   the running ones first, so one program serves the whole rollout and the kernel's blocks of ended
   cases stop (``engine.kernel``);
-- queue ahead: with the fused backend, a rollout that neither compacts nor checkpoints (a calibration's
-  generation, the steady states) launches each chunk before waiting for the one before it, so the host's
-  work between chunks (outcomes, records, progress) runs beside the device's;
+- queue ahead: with the fused backend, a rollout launches each chunk before waiting for the one before it,
+  so the host's work between chunks (outcomes, records, progress, the reorder, checkpoints) runs beside
+  the device's; a reorder decided on one chunk's outcomes applies to the chunk queued behind it;
 - checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
   SIGTERM; ``rollout(..., checkpoint=path, resume=True)`` continues from it and ends with the same arrays as an
   uninterrupted run (same chunks, same batch shapes, same lanes);
@@ -165,15 +165,17 @@ class _HostBatch:
         self.info["transfer_s"] += time.perf_counter() - t0
         return out
 
-    def scatter_back(self, bs, bsn) -> None:
-        """Write the current bucket's states (and snapshots) back into the whole batch."""
+    def scatter_back(self, bs, bsn, order: tuple | None = None) -> None:
+        """Write a bucket's states (and snapshots) back into the whole batch: the current bucket's, or those of the
+        bucket ``order = (cur_idx, n_valid)`` (a finished chunk's, where the bucket has been reordered since)."""
         t0 = time.perf_counter()
-        valid = self.cur_idx[:self.n_valid]
+        cur_idx, n_valid = order if order is not None else (self.cur_idx, self.n_valid)
+        valid = cur_idx[:n_valid]
         for full, part in ((self.s, bs), (self.snap, bsn)):
             if full is None:
                 continue
             for f, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(jax.device_get(part))):
-                f[valid] = np.asarray(b)[:self.n_valid]
+                f[valid] = np.asarray(b)[:n_valid]
         self.info["transfer_s"] += time.perf_counter() - t0
 
     def compact(self, ended: np.ndarray, target: int) -> None:
@@ -187,26 +189,36 @@ class _HostBatch:
         self.n_valid = len(active)
 
     def reorder(self, ended: np.ndarray, bp, bs, bsn):
-        """The one bucket of the fused backend with its running cases first: a permutation on the devices
-        (the bucket keeps every case, ended ones frozen at its end, so nothing goes back to the host)."""
+        """The one bucket of the fused backend with the cases that ``ended`` says are running first: a
+        permutation on the devices, queued behind the work that makes ``bs`` (the bucket keeps every case, ended
+        ones frozen at its end, so nothing goes back to the host). The rollout saves a finished chunk with the
+        order it was in (``order``), so ``cur_idx`` is the permuted one at once."""
         t0 = time.perf_counter()
         order = np.concatenate([np.flatnonzero(~ended), np.flatnonzero(ended)])
         fn = self.permute.result() if self.permute is not None else _permute
         out = self.dev.fix(fn(bp, bs, bsn, self.dev.put(order.astype(np.int32))))
-        jax.block_until_ready(out)
-        # only now: an interrupt before this line leaves cur_idx matching the unpermuted bucket it saves
         self.cur_idx = self.cur_idx[order]
         self.info["transfer_s"] += time.perf_counter() - t0
         return out
 
-    def save(self, path: Path, fingerprint: str, k: int) -> None:
-        ckpt_mod.save(path, fingerprint, self.s, self.snap, self.cur_idx, self.n_valid, k)
+    def save(self, path: Path, fingerprint: str, k: int, order: tuple | None = None) -> None:
+        """Save the whole batch after chunk ``k`` with its bucket ``order = (cur_idx, n_valid)`` (None: the
+        current one)."""
+        cur_idx, n_valid = order if order is not None else (self.cur_idx, self.n_valid)
+        ckpt_mod.save(path, fingerprint, self.s, self.snap, cur_idx, n_valid, k)
 
     def restore(self, saved: dict) -> int:
         """Continue from a loaded checkpoint; returns the chunk it was saved after."""
         self.s, self.snap = saved["state"], saved["snapshot"]
         self.cur_idx, self.n_valid = saved["cur_idx"], saved["n_valid"]
         return saved["chunk"]
+
+
+@jax.jit
+def _take_cases(records, cases):
+    """The recorded cases' rows of a chunk's records, in one program (indexing each leaf on its own was one
+    transfer and one dispatch a leaf: about 20 ms a chunk for a calibration's eleven)."""
+    return jax.tree_util.tree_map(lambda x: jnp.take(x, cases, axis=0), records)
 
 
 @jax.jit
@@ -381,18 +393,17 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         started before the steady states were run); None: a fresh one.
       chunk_states: keep every case's state after each chunk (``RolloutResult.chunk_states``; a small
         batch's: the steady states. Not with ``compact`` or a checkpoint).
-      queue_ahead: launch each chunk before waiting for the one before it (None: with the fused backend where
-        the rollout neither compacts nor checkpoints; True is refused with ``compact`` or a checkpoint, whose
-        decisions between chunks need the chunk before).
+      queue_ahead: launch each chunk before waiting for the one before it (None: with the fused backend; with
+        the XLA backend True is refused with ``compact``, whose host-side gathers need the chunk before).
       interrupt_after_chunks: for tests, raise KeyboardInterrupt after this many chunks.
     Returns:
       :class:`RolloutResult`.
     """
     if (recorder is not None or chunk_states) and (compact or checkpoint is not None):
         raise ValueError("recorded rollouts (a recorder, chunk states) are neither compacted nor checkpointed")
-    if queue_ahead and (compact or checkpoint is not None):
-        raise ValueError("queue_ahead: not with compact or a checkpoint (each decides between chunks on the chunk "
-                         "before)")
+    if queue_ahead and compact and w.backend != "pallas":
+        raise ValueError("queue_ahead with compact: only with the fused backend (the XLA backend's compaction gathers "
+                         "the cases still running on the host, from the chunk before)")
     t_wall = time.perf_counter()
     if chunk_steps is None:
         chunk_steps = default_chunk(steps, w.dt, recorder)
@@ -422,18 +433,27 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
         hb.ahead_permute(bp, bs, bsn)
     records = []
     kept = [] if chunk_states else None  # (no compaction: the bucket's rows are the cases, in order)
-    # The fused backend's rollouts that neither compact nor checkpoint queue each chunk behind the one running,
-    # before waiting for it: the device never waits for the host's bookkeeping between chunks (outcomes, records,
-    # progress). A chunk queued after every case has ended is dropped unread (its blocks stop at once).
-    ahead = (fused and not compact and ckpt is None) if queue_ahead is None else queue_ahead
+    # With the fused backend each chunk is queued behind the one running before the host waits for that one: the
+    # device never waits for the host's bookkeeping between chunks (outcomes, records, progress, the reorder's
+    # decision, checkpoints). A reorder decided on a chunk's outcomes is applied to the chunk queued behind it (the
+    # cases that chunk ended are still frozen: each case's results are those of its own lane, wherever it is). A
+    # chunk queued after every case has ended is dropped unread (its blocks stop at once).
+    ahead = fused if queue_ahead is None else queue_ahead
+    rec_cases = np.asarray(recorder.cases, np.int32) if recorder is not None and recorder.cases is not None else None
     pending = None
-    last_ckpt = time.perf_counter()
+    # the last finished chunk: its state, snapshots, the bucket order they are in, and its count (what a
+    # checkpoint, an interrupt and the end save: the chunk queued behind it may be reordered already)
+    done = (bs, bsn, (hb.cur_idx, hb.n_valid), k)
+    last_ckpt = info["loop_start_t"] = time.perf_counter()  # (before it: the batch on the host and the devices)
     try:
         with _SigtermAsInterrupt(ckpt is not None):
             while k < n_chunks:
                 t0, c0 = time.perf_counter(), info["compile_s"]
                 bs, bsn, rec = pending if pending is not None else stepper(bp, bs, bsn)
                 bs, bsn = pl.devices.fix(bs), pl.devices.fix(bsn)
+                keep_rec = rec is not None and (k + 1) * chunk_steps + int(start_step[0]) > recorder.from_step
+                if keep_rec and recorder.cases is not None:  # the gather launched before the chunk queued ahead
+                    rec = _take_cases(rec, rec_cases)  # (after it, fetching it would wait for that chunk)
                 pending = stepper(bp, bs, bsn) if ahead and k + 1 < n_chunks else None
                 info["queued_ahead"] += pending is not None
                 t_call = time.perf_counter()
@@ -441,12 +461,12 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 t_wait = time.perf_counter()
                 n_now = int(np.shape(bs.step)[0])
                 k += 1
+                done = (bs, bsn, (hb.cur_idx, hb.n_valid), k)
                 _note_chunk(info, time.perf_counter() - t0 - (info["compile_s"] - c0), n_now, chunk_steps)
                 if kept is not None:  # the device's arrays as they are (no copy, no wait: fetched once, at the end)
                     kept.append(bs)
-                if rec is not None and k * chunk_steps + int(start_step[0]) > recorder.from_step:
-                    records.append(jax.device_get(take(rec, np.asarray(recorder.cases))
-                                                  if recorder.cases is not None else rec))
+                if keep_rec:
+                    records.append(jax.device_get(rec))
                 n_active = int(np.sum(~ended[:hb.n_valid]))
                 run = ~ended[:hb.n_valid] & (hb.cur_idx[:hb.n_valid] < B)  # running real cases (not padding)
                 info["active_per_chunk"].append(int(run.sum()))
@@ -460,32 +480,42 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                     info["dropped"] = int(pending is not None)  # queued behind the last, every case ended
                     break
                 target = min(sz for sz in pl.sizes if sz >= max(n_active, 1))
-                if compact and fused and _scattered(ended, n_active):
-                    bp, bs, bsn = hb.reorder(ended, bp, bs, bsn)
+                if compact and fused and k < n_chunks and _scattered(ended, n_active):
+                    if pending is not None:  # the chunk queued behind this one, reordered behind it
+                        ps, psn, prec = pending
+                        bp, ps, psn = hb.reorder(ended, bp, ps, psn)
+                        pending = (ps, psn, prec)
+                    else:
+                        bp, bs, bsn = hb.reorder(ended, bp, bs, bsn)
+                        done = (bs, bsn, (hb.cur_idx, hb.n_valid), k)
                     info["compactions"] += 1
                 elif compact and not fused and n_active <= n_now // 2 and target < n_now:
                     hb.scatter_back(bs, bsn)
                     hb.compact(ended, target)
                     bp, bs, bsn = hb.upload()
+                    done = (bs, bsn, (hb.cur_idx, hb.n_valid), k)
                     info["compactions"] += 1
                 if ckpt is not None and time.perf_counter() - last_ckpt >= checkpoint_s and k < n_chunks:
-                    hb.scatter_back(bs, bsn)
-                    hb.save(ckpt, fingerprint, k)
+                    hb.scatter_back(done[0], done[1], done[2])
+                    hb.save(ckpt, fingerprint, k, done[2])
                     last_ckpt = time.perf_counter()
                 info["chunk_phases"].append(_phases(t0, t_call, t_wait, t_host, time.perf_counter()))
     except KeyboardInterrupt:
         if ckpt is None:
             raise
-        # The chunk in flight when the interrupt came is lost; the last finished chunk is in bs.
-        hb.scatter_back(bs, bsn)
-        hb.save(ckpt, fingerprint, k)
-        raise ckpt_mod.interrupt_error(ckpt, k, n_chunks) from None
+        # The chunks in flight when the interrupt came are lost; the last finished one is saved, in its order.
+        d_s, d_sn, order, d_k = done
+        hb.scatter_back(d_s, d_sn, order)
+        hb.save(ckpt, fingerprint, d_k, order)
+        raise ckpt_mod.interrupt_error(ckpt, d_k, n_chunks) from None
     finally:
         if own_programs:  # a compile still running is of a bucket not reached: let it finish unwaited
             programs.close(wait=False)
-    hb.scatter_back(bs, bsn)
+    info["loop_end_t"] = time.perf_counter()  # (after it: the batch back on the host, the records joined)
+    d_s, d_sn, order, _ = done
+    hb.scatter_back(d_s, d_sn, order)
     if ckpt is not None:  # the finished batch too: whatever fails after the rollout, --resume re-simulates nothing
-        hb.save(ckpt, fingerprint, n_chunks)
+        hb.save(ckpt, fingerprint, n_chunks, order)
     info["wall_s"] = time.perf_counter() - t_wall
     info["compile_work_s"] = programs.compile_s  # every program's own compile (overlapped or not)
     info["precompile_misses"] = programs.misses - misses0

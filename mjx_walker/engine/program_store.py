@@ -113,10 +113,13 @@ class Store:
         """The program's file name: everything its text depends on (``constants``: the digest of the fused
         kernel's constant parameters, ``programs.walker_constants``)."""
         chunk_steps, recorder, lags, unroll = setup
+        from mjx_walker.engine.kernel import gpu_units
+
         dev = jax.devices()[0]
-        parts = (source_hash(), _versions(), dev.platform,
-                 getattr(dev, "device_kind", ""), bool(jax.config.jax_enable_x64), repr(w.key), w.fixed_trunk,
-                 w.backend, chunk_steps, _recorder_id(recorder), tuple(lags), unroll, repr(signature))
+        # (the multiprocessors: the fused kernel's block depends on them, kernel.default_block)
+        parts = (source_hash(), _versions(), dev.platform, getattr(dev, "device_kind", ""), gpu_units(),
+                 bool(jax.config.jax_enable_x64), repr(w.key), w.fixed_trunk, w.backend, chunk_steps,
+                 _recorder_id(recorder), tuple(lags), unroll, repr(signature))
         if constants:  # (no constants: the key of before, so stored programs stay valid)
             parts = parts + (constants,)
         return hashlib.sha256(repr(parts).encode()).hexdigest()[:40]

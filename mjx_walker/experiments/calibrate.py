@@ -47,6 +47,7 @@ import math
 import pickle
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -535,13 +536,14 @@ def bar_excess(m: dict | None, grf_x: bool = False) -> float:
 
 
 def _plot_history(hist: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # a Figure of its own, not pyplot's: drawn on the outputs' thread, it leaves the caller's backend and figures alone
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     g = [h["generation"] for h in hist]
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots(2, 1, sharex=True)
     ax[0].semilogy(g, [h["best_J"] for h in hist], label="best J")
     ax[0].semilogy(g, [h["median_J"] for h in hist], label="median J")
     ax[0].semilogy(g, [h["best_so_far_J"] for h in hist], "k--", label="best so far")
@@ -554,7 +556,6 @@ def _plot_history(hist: list[dict], path: Path) -> None:
     ax[1].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def parse_seeds(text_value: str | None, default: int) -> list[int]:
@@ -850,7 +851,14 @@ class _Writer:
             f.result()
 
     def close(self) -> None:
+        """Wait for the writes in flight (after an interrupt too); one that failed is reported as a warning
+        (the search is ending on another error, or :meth:`check` raised it already)."""
         self._pool.shutdown(wait=True)
+        for f in self._futures:
+            if f.exception() is not None:
+                warnings.warn(f"a calibration output was not written: {type(f.exception()).__name__}: "
+                              f"{f.exception()}", RuntimeWarning, stacklevel=2)
+        self._futures = []
 
 
 def _outputs_of(out: Path, st: dict, calib: Calibration):
