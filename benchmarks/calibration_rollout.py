@@ -173,7 +173,7 @@ def main() -> None:
         print(f"{r['what']:8s} {str(r.get('queue_ahead', '')):>5s} {str(r.get('block', '')):>5s} {r['chunk_steps']:6d} "
               f"{str(r.get('recorder', '')):>5s} {r.get('wall_s', float('nan')):7.3f} {ms:9.2f} {r['us_per_step']:8.2f}")
     out = {"what": __doc__.split("\n\n")[0], "device": bench._device_name(), "platform": platform.node(),
-           "overrides": overrides, "steps": total, "rows": rows}
+           "overrides": overrides, "steps": total, "after_generations": args.after, "rows": rows}
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(out, indent=1))

@@ -152,11 +152,21 @@ def test_the_outputs_writer_reports_a_write_that_failed_unchecked_when_it_closes
     """After an interrupt the search closes its writer without checking it: a failed write is a warning then."""
     w = calibrate._Writer()
 
-    def fail():
-        raise OSError("disk full")
+    def fail(what):
+        def write():
+            raise OSError(what)
+        return write
 
-    w.submit(fail)
+    w.submit(fail("disk full"))
     with pytest.warns(RuntimeWarning, match="not written: OSError: disk full"):
+        w.close()
+    # checked: the first failure is raised, the one after it is left for close to report
+    w = calibrate._Writer()
+    w.submit(fail("first"))
+    w.submit(fail("second"))
+    with pytest.raises(OSError, match="first"):
+        w.check()
+    with pytest.warns(RuntimeWarning, match="OSError: second"):
         w.close()
 
 

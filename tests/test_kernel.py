@@ -241,7 +241,7 @@ def test_fused_rollout_keeps_one_bucket_and_reorders_it_in_place(tmp_path, monke
     assert_trees_equal(waited.state, got.state, atol=0)  # a case's lane changes nothing of its results
 
     # checkpointed after every chunk (the one after chunk 2 while chunk 3, queued behind it, is reordered already),
-    # interrupted after chunk 3; resumed from each saved chunk: the same batch
+    # interrupted after chunk 3; resumed from chunks 2 and 3: the same batch
     import shutil
 
     from mjx_walker.engine import loop
@@ -262,6 +262,26 @@ def test_fused_rollout_keeps_one_bucket_and_reorders_it_in_place(tmp_path, monke
         resumed = engine.rollout(fused, p, s, 400, checkpoint=ck, resume=True, **kw)
         assert resumed.info["resumed_at_chunk"] == k_
         assert_trees_equal(got.state, resumed.state, atol=0)
+
+    # an interrupt in the iteration that reordered the queued chunk (here: in its timed save after chunk 2): the
+    # interrupt saves chunk 2 in the order it was in, and the resumed run gives the same batch
+    calls = []
+
+    def interrupted(path, fingerprint, s_, snap, cur_idx, n_valid, k):
+        calls.append(k)
+        if len(calls) == 2:  # the timed save after chunk 2 (the first is chunk 1's)
+            raise KeyboardInterrupt
+        real_save(path, fingerprint, s_, snap, cur_idx, n_valid, k)
+
+    monkeypatch.setattr(loop.ckpt_mod, "save", interrupted)
+    ck.unlink()
+    with pytest.raises(RolloutInterrupted, match="after chunk 2 of 8"):
+        engine.rollout(fused, p, s, 400, checkpoint=ck, checkpoint_s=0.0, **kw)
+    assert calls == [1, 2, 2]
+    monkeypatch.setattr(loop.ckpt_mod, "save", real_save)
+    resumed = engine.rollout(fused, p, s, 400, checkpoint=ck, resume=True, **kw)
+    assert resumed.info["resumed_at_chunk"] == 2
+    assert_trees_equal(got.state, resumed.state, atol=0)
 
 
 @pytest.mark.slow

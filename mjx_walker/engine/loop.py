@@ -21,7 +21,8 @@ chunks of ``chunk_steps`` steps (one compile per batch shape), each chunk ``vmap
   the device's; a reorder decided on one chunk's outcomes applies to the chunk queued behind it;
 - checkpoint: save the whole batch to a file every ``checkpoint_s`` of wall time and on Ctrl-C /
   SIGTERM; ``rollout(..., checkpoint=path, resume=True)`` continues from it and ends with the same arrays as an
-  uninterrupted run (same chunks, same batch shapes, same lanes);
+  uninterrupted run (same chunks, same batch shapes; with the fused backend's reorder a case may sit in
+  another lane, which changes none of its results);
 - report progress (:mod:`mjx_walker.progress`).
 
 The case axis is sharded over all local devices with ``jax.sharding`` (one device: no sharding);
@@ -483,7 +484,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
                 if compact and fused and k < n_chunks and _scattered(ended, n_active):
                     if pending is not None:  # the chunk queued behind this one, reordered behind it
                         ps, psn, prec = pending
-                        bp, ps, psn = hb.reorder(ended, bp, ps, psn)
+                        bp, ps, psn = hb.reorder(ended, bp, pl.devices.fix(ps), pl.devices.fix(psn))
                         pending = (ps, psn, prec)
                     else:
                         bp, bs, bsn = hb.reorder(ended, bp, bs, bsn)

@@ -845,10 +845,10 @@ class _Writer:
         self._futures.append(self._pool.submit(write))
 
     def check(self) -> None:
-        """Wait for the writes submitted so far; a write's error is raised here."""
-        futures, self._futures = self._futures, []
-        for f in futures:
-            f.result()
+        """Wait for the writes submitted so far, in order; the first write's error is raised here (those after it
+        stay to be reported by :meth:`close`)."""
+        while self._futures:
+            self._futures.pop(0).result()
 
     def close(self) -> None:
         """Wait for the writes in flight (after an interrupt too); one that failed is reported as a warning
