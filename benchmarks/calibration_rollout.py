@@ -33,30 +33,23 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def generation_batch(spec_path: str, overrides: dict, population: int | None = None, horizon_s: float | None = None,
                      after: int = 0):
-    """The walker, batch and recorder of the search's generation ``after + 1`` at its last horizon (bench's row;
-    ``population``, ``horizon_s``: other sizes, for a quick check)."""
-    from mjx_walker import config as config_mod
-    from mjx_walker.experiments import calibrate
-    from mjx_walker.model import walker
+    """The walker, batch and recorder of the search's generation ``after + 1`` at its last horizon (bench's row,
+    ``bench.search_at_horizon``; ``population``, ``horizon_s``: other sizes, for a quick check)."""
+    from mjx_walker.experiments import bench, calibrate
 
-    calib = calibrate.load_spec(spec_path)
-    h = calib.spec.horizons_s[-1] if horizon_s is None else horizon_s
-    spec = dataclasses.replace(calib.spec, horizons_s=(h,), modes_from_horizon_s=min(calib.spec.modes_from_horizon_s, h),
-                               stop_on_accept=False, overrides={**calib.spec.overrides, **overrides},
-                               population=population or calib.spec.population)
+    calib = bench.search_at_horizon(spec_path, after, overrides, horizon_s)
+    spec = dataclasses.replace(calib.spec, population=population or calib.spec.population)
     calib = dataclasses.replace(calib, spec=spec)
     if after:  # the search's first generations run first: a later generation has more walkers to the end
         import tempfile
 
         with tempfile.TemporaryDirectory(prefix="calibration-rollout-") as d:
-            calibrate.calibrate([dataclasses.replace(calib, spec=dataclasses.replace(spec, max_generations=after))], d,
-                                log=lambda m: None)
+            calibrate.calibrate([calib], d, log=lambda m: None)
             st = calibrate._load_states(calib, [spec.seed], [Path(d)], True, lambda m: None)[0]
     else:
         st = calibrate._fresh(calib, spec.seed)
     jobs, _, _ = calibrate._ask([calib], [st], [0])
-    w = walker.make_walker(config_mod.config_from_dict(
-        calibrate.candidate_dict(calib, calib.base, calibrate.x0_of(calib, calib.base))))
+    w = calibrate.search_walker(calib)
     p, s, total, rec = calibrate.job_batch(w, jobs, spec.record_last_s, spec.record_interval_s)
     return w, p, s, total, rec
 

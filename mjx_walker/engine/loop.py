@@ -322,8 +322,10 @@ def _note_chunk(info: dict, run_s: float, n: int, chunk_steps: int) -> None:
 
 
 def _phases(*marks: float) -> tuple:
-    """Where a chunk's wall time went (s), between its marks: the call (its launch, or a compile waited for),
-    the wait for its outcome, the host's bookkeeping and progress, compaction or checkpoint."""
+    """Where a chunk's wall time went (s), between its marks: the call (its launch, or a compile waited for; queued
+    ahead, also the launch of the chunk behind it and the records' gather), the wait for its outcome, the host's
+    bookkeeping and progress, compaction or checkpoint. (Queued ahead, the device works through the host's
+    phases too: ``run_s`` counts the host's wall, not the device's.)"""
     return tuple(round(b - a, 4) for a, b in zip(marks[:-1], marks[1:]))
 
 
@@ -402,7 +404,7 @@ def rollout(w: walker.Walker, p: WalkerParams, s: State, steps: int, *, chunk_st
     """
     if (recorder is not None or chunk_states) and (compact or checkpoint is not None):
         raise ValueError("recorded rollouts (a recorder, chunk states) are neither compacted nor checkpointed")
-    if queue_ahead and compact and w.backend != "pallas":
+    if queue_ahead and compact and not in_place(w):
         raise ValueError("queue_ahead with compact: only with the fused backend (the XLA backend's compaction gathers "
                          "the cases still running on the host, from the chunk before)")
     t_wall = time.perf_counter()

@@ -109,12 +109,10 @@ def sweep_row(name: str, sw, out_dir: Path, log=None, overrides=(), writer=None)
     return row
 
 
-def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None, horizon_s: float | None = None) -> dict:
-    """The ``calibrate`` row: ``generations`` generations of the search ``spec_path`` at its last horizon (or
-    ``horizon_s``) from the first generation (so every generation simulates the same: the whole population in
-    the modes of that horizon), with the walker ``overrides`` (``--set``) added to the spec's own; the first
-    generation's wall includes the compile, the later ones' are the generation time."""
-    import csv
+def search_at_horizon(spec_path: str, generations: int, overrides: dict, horizon_s: float | None = None):
+    """The search ``spec_path`` cut to ``generations`` generations at its last horizon (or ``horizon_s``) from the
+    first generation (so every generation simulates the same: the whole population in the modes of that
+    horizon), with the walker ``overrides`` (``--set``) added to the spec's own: a loaded ``Calibration``."""
     import dataclasses
 
     from mjx_walker.experiments import calibrate
@@ -126,7 +124,18 @@ def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None, h
     spec = dataclasses.replace(calib.spec, max_generations=generations, horizons_s=(h,),
                                modes_from_horizon_s=modes_from, stop_on_accept=False,
                                overrides={**calib.spec.overrides, **overrides})
-    calib = dataclasses.replace(calib, spec=spec)
+    return dataclasses.replace(calib, spec=spec)
+
+
+def calibrate_row(spec_path: str, generations: int, overrides: dict, log=None, horizon_s: float | None = None) -> dict:
+    """The ``calibrate`` row: the generations of :func:`search_at_horizon`; the first generation's wall includes
+    the compile, the later ones' are the generation time."""
+    import csv
+
+    from mjx_walker.experiments import calibrate
+
+    calib = search_at_horizon(spec_path, generations, overrides, horizon_s)
+    spec, h = calib.spec, calib.spec.horizons_s[0]
     with tempfile.TemporaryDirectory(prefix="bench-calibrate-") as d:
         calibrate.calibrate([calib], d, log=log or (lambda m: None))
         with open(Path(d) / "history.csv") as fh:

@@ -455,8 +455,7 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     info = {"cases": len(jobs), "wall_s": res.info["wall_s"], "run_s": res.info["run_s"],
             "sim_s_per_wall_s": res.info["steps_computed"] * dt / max(res.info["wall_s"], 1e-9),
             # where the evaluation's time went: the batch made, the rollout, the gait measured
-            "prepare_s": t1 - t0, "rollout_s": t2 - t1, "metrics_s": time.perf_counter() - t2,
-            "rollout": res.info}  # the rollout's own (its chunks' phases among them)
+            "prepare_s": t1 - t0, "rollout_s": t2 - t1, "metrics_s": time.perf_counter() - t2}
     return out, info
 
 
@@ -765,7 +764,7 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
         calibs += [c] * len(ks)
         names += [stem] * len(ks)
         dirs += ds
-    w = walker.make_walker(config_mod.config_from_dict(candidate_dict(first, first.base, x0_of(first, first.base))))
+    w = search_walker(first)
     t_start = time.perf_counter() - max(st["wall_s"] for st in states)
 
     def searching(i):
@@ -798,6 +797,12 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
         for prog in kept.values():
             prog.close(wait=False)
     return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
+
+
+def search_walker(calib: Calibration) -> walker.Walker:
+    """The compiled walker a search's batches run on: its base with the start point's values (what every
+    candidate shares: ``evaluate_jobs`` refuses a candidate that changes the compiled model)."""
+    return walker.make_walker(config_mod.config_from_dict(candidate_dict(calib, calib.base, x0_of(calib, calib.base))))
 
 
 def accepted_candidate(spec: CalibSpec, res: dict, last_horizon: bool, modes: tuple[str, ...]) -> bool:
@@ -854,10 +859,10 @@ class _Writer:
         """Wait for the writes in flight (after an interrupt too); one that failed is reported as a warning
         (the search is ending on another error, or :meth:`check` raised it already)."""
         self._pool.shutdown(wait=True)
-        for f in self._futures:
-            if f.exception() is not None:
-                warnings.warn(f"a calibration output was not written: {type(f.exception()).__name__}: "
-                              f"{f.exception()}", RuntimeWarning, stacklevel=2)
+        for e in (f.exception() for f in self._futures):
+            if e is not None:
+                warnings.warn(f"a calibration output was not written: {type(e).__name__}: {e}", RuntimeWarning,
+                              stacklevel=2)
         self._futures = []
 
 
