@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -126,14 +127,27 @@ def test_outputs_are_written_beside_the_next_generation_in_order_and_their_error
     p.write_text(_tiny_spec("[0.3]").replace("max_generations = 1", "max_generations = 3"))
     seen, real = [], calibrate._write_outputs
 
+    events, evaluate = [], calibrate.evaluate_jobs
+
     def spy(out, st, calib, plot, blob):
         seen.append((threading.current_thread().name, st["history"][-1]["generation"], len(st["history"]),
                      pickle.loads(blob)["generation"], plot))
+        events.append(("written", st["history"][-1]["generation"]))
         real(out, st, calib, plot, blob)
 
+    def evaluating(*a, on_rollout=None, **k):
+        def started():
+            events.append(("rollout", sum(e[0] == "rollout" for e in events) + 1))
+            on_rollout()
+        return evaluate(*a, on_rollout=started, **k)
+
     monkeypatch.setattr(calibrate, "_write_outputs", spy)
+    monkeypatch.setattr(calibrate, "evaluate_jobs", evaluating)
     calibrate.calibrate(p, tmp_path / "run", log=lambda m: None)
     assert [s[1:4] for s in seen] == [(1, 1, 1), (2, 2, 2), (3, 3, 3)]
+    # each generation's outputs written once the next rollout had started (not beside its ask and batch)
+    assert events.index(("written", 1)) > events.index(("rollout", 2))
+    assert events.index(("written", 2)) > events.index(("rollout", 3)) and events[-1] == ("written", 3)
     assert all(s[0].startswith("mjx-walker-calibrate-outputs") for s in seen)
     assert seen[0][4] and seen[-1][4]  # convergence.png after the first generation and at the end
     assert len(list(csv.DictReader(open(tmp_path / "run" / "history.csv")))) == 3
@@ -160,6 +174,15 @@ def test_the_outputs_writer_reports_a_write_that_failed_unchecked_when_it_closes
     w.submit(fail("disk full"))
     with pytest.warns(RuntimeWarning, match="not written: OSError: disk full"):
         w.close()
+    # a write waits to be released (the next rollout's start), or checked
+    w, ran = calibrate._Writer(), []
+    w.submit(lambda: ran.append(1))
+    time.sleep(0.2)
+    assert ran == []
+    w.release()
+    w.check()
+    assert ran == [1]
+    w.close()
     # checked: the first failure is raised, the one after it is left for close to report
     w = calibrate._Writer()
     w.submit(fail("first"))

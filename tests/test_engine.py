@@ -46,6 +46,30 @@ def _pushed_batch(cfg, forces, onset_s=0.2, stop_s=1.5):
 FORCES = [0.0, -3000.0, 40.0, 3000.0, -60.0, -2500.0, 2500.0, 10.0, -4000.0]
 
 
+def test_a_batch_of_configs_has_each_configs_own_parameters(default_cfg):
+    """``walker.params_from_configs`` (a calibration's candidates, one leaf at a time) equals the stacked
+    ``params_from_config`` of each case: unlike muscles, delays, ground, start, reset modes and stop times, each
+    case in its own row, the leaves' dtypes as one case's."""
+    import jax.tree_util as tu
+
+    cfgs = [default_cfg,
+            config.load_config(REPO / "configs" / "default.toml", {"muscles.SO.f_max_N": 5000.0, "delays.motor_ms": 5.0, "delays.buffer_ms": 20.0,
+                                                                   "ground.mu": 0.6, "init.phase_cycle": 0.3}),
+            config.load_config(REPO / "configs" / "default.toml", {"reference.offset_hip_rad": 0.05,
+                                                                   "ground.heel_x_m": -0.05, "delays.contact_ms": 7.0,
+                                                                   "delays.buffer_ms": 20.0})]
+    modes, starts, stops = ["none", "both", "contact"], [0.0, 1.0, 2.5], [None, 3.0, 4.0]
+    many = walker.params_from_configs(cfgs, modes, starts, stops)
+    one = engine.batch([walker.params_from_config(c, reset=m, reset_start_s=a, stop_s=b, xp=np)
+                        for c, m, a, b in zip(cfgs, modes, starts, stops)])
+    for (path, a), b in zip(tu.tree_leaves_with_path(many), tu.tree_leaves(one)):
+        assert isinstance(a, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, tu.keystr(path)
+        np.testing.assert_array_equal(a, b, err_msg=tu.keystr(path))
+    assert len({float(x) for x in many.f_max[:, 5]}) == 2 and len(set(many.reset_mode.tolist())) == 3
+    with pytest.raises(ValueError):
+        walker.params_from_configs(cfgs, modes[:2], starts, stops)  # one of each per case
+
+
 def test_chunking_divides_the_run():
     assert engine.chunking(20000, 2000, 10) == (2000, 10)
     cs, n = engine.chunking(3000, 2000, 10)
@@ -173,15 +197,23 @@ def test_initial_states_through_the_program_store_are_the_traced_ones(dw, defaul
 
     p = _pushed_batch(default_cfg, [0.0, 40.0], stop_s=0.3)
     plain = engine.init_batch(dw, p, store_root=None)
-    loop._stored_init.cache_clear()
+    clear = lambda: (loop._stored_init.cache_clear(), loop._stored_init_lowered.cache_clear())
+    clear()
+    shapes = engine.init_shapes(dw, p, store_root=tmp_path)  # lowered (and written), not computed
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 1
     made = engine.init_batch(dw, p, store_root=tmp_path)
-    loop._stored_init.cache_clear()  # a later run: read from the file
+    clear()  # a later run: read from the file
     again = engine.init_batch(dw, p, store_root=tmp_path)
     assert len(list(tmp_path.glob("*.jaxexport"))) == 1
     for got in (made, again):
         assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(plain)
         for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(plain)):
             np.testing.assert_array_equal(a, b)
+    # the states' shapes before they exist: through the store (its lowering) and without one (a trace)
+    for sh in (shapes, engine.init_shapes(dw, p, store_root=None)):
+        assert jax.tree_util.tree_structure(sh) == jax.tree_util.tree_structure(plain)
+        assert [(a.shape, a.dtype) for a in jax.tree_util.tree_leaves(sh)] == \
+            [(np.shape(b), np.asarray(b).dtype) for b in jax.tree_util.tree_leaves(plain)]
 
 
 def test_stored_programs_are_read_back_and_compute_the_same(dw, default_cfg, tmp_path):

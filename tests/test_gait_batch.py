@@ -105,6 +105,32 @@ def test_a_batch_gives_each_case_its_own_metrics(w, cfg):
     assert gait.gait_metrics_batch([], w, {k: v[:0] for k, v in recs.items()}, [], []) == []
 
 
+def test_cases_ended_before_their_record_are_measured_on_one_sample(w, cfg):
+    """A case that ended before its record began (frozen: its first sample repeated) is measured on its first
+    sample alone; the batch's metrics equal those of every sample measured (``_gait_metrics_cases``), for the
+    ended cases (one with touchdowns before it froze) and the walking ones beside them."""
+    cases = _cases(w, cfg)
+    late = {k: v[1100:] for k, v in _record(w, cfg, samples=2800, stop=5200).items()}  # from step 5505 on: frozen at 5200, after five strides
+    assert (late["outcome"] == 1).all() and (late["step"] == 5200).all() and late["n_touchdown"][0, 0] > 0
+    never = {k: v[1100:] for k, v in _record(w, cfg, samples=2800, stop=3).items()}  # fell before its first event
+    ended = [(late, 0), (never, 0), (late, 5300)]
+    mix = [cases[0], ended[0], cases[2], ended[1], cases[3], ended[2]]
+    recs = {k: np.stack([r[k] for r, _ in mix]) for k in mix[0][0]}
+    args = ([cfg] * len(mix), w, recs, ["none"] * len(mix), [s for _, s in mix])
+    many = gait.gait_metrics_batch(*args)
+    full = gait._gait_metrics_cases(*args, tracking=True)
+    for a, b in zip(many, full):
+        _same(a, b)
+    assert [m["outcome"] for m in many] == ["walking", "fell", "fell", "fell", "walking", "fell"]
+    assert [m["n_cycles"] for m in many] == [8, 0, 5, 0, 6, 0]  # the one that fell inside its record: 5 cycles
+    assert many[1]["events"]["right_hc_steps"].size == 1  # its last touchdown before the record, as marked in full
+    assert many[1]["seconds"] == pytest.approx(5200 * w.dt)
+    walked = gait.gait_metrics_batch([cfg] * 3, w, {k: v[0::2] for k, v in recs.items()}, ["none"] * 3,
+                                     [s for _, s in mix[0::2]])
+    for a, b in zip(walked, many[0::2]):  # the walking cases' metrics, with the ended ones or without
+        _same(a, b)
+
+
 def test_batched_heel_contacts_are_those_of_the_event_lists(w, cfg):
     """The heel contacts and toe-offs marked on the batch's samples are :func:`gait.heel_contacts` of each
     case's event lists (the rule written per event), chatter and events inside one sample included."""

@@ -132,6 +132,52 @@ def test_lanes_fold_constants_on_the_host():
     np.testing.assert_allclose(np.asarray(out[()]), np.arange(4.0) + 2 * np.cos(0.5))
 
 
+_FOLD_VALUES = {np.float32: [0.0, -0.0, 1.0, -2.5, 3.4028235e38, 1.1754944e-38, 1e-45, 0.1, np.inf, -np.inf, np.nan,
+                              7.0000005, -123456.79],
+                np.float64: [0.0, -0.0, 0.1, 1e-300, 1e-40, -2e-39, 2.0 ** 60 + 1, np.inf, np.nan, -3.0000000000000004],
+                np.int32: [0, 1, -1, 7, -8, 2 ** 31 - 1, -2 ** 31], np.bool_: [False, True]}
+
+
+@pytest.mark.parametrize("dt", [np.float32, np.float64, np.int32, np.bool_])
+def test_constant_folds_in_numpy_are_xlas_to_the_bit(dt):
+    """The folds computed in numpy (``lanes.fold``: arithmetic, comparisons, selects, conversions that cannot
+    round differently) equal XLA's results bit for bit, on zeros of both signs, subnormals, the largest
+    finite values, infinities and NaN, in this process's precision (float64 constants folded as float32
+    without x64, as jnp.asarray makes them)."""
+    import itertools
+
+    vals = [np.asarray(v, dt)[()] for v in _FOLD_VALUES[dt]]
+    lax = jax.lax
+    binary = [lax.add_p, lax.sub_p, lax.mul_p, lax.eq_p, lax.ne_p, lax.lt_p, lax.le_p, lax.gt_p, lax.ge_p]
+    checked = 0
+    for a, b in itertools.product(vals, vals):
+        for prim in binary if dt != np.bool_ else [lax.eq_p, lax.ne_p]:
+            ca = np.asarray(a).astype(jax.dtypes.canonicalize_dtype(np.asarray(a).dtype))
+            out_dt = np.bool_ if prim.name in ("eq", "ne", "lt", "le", "gt", "ge") else ca.dtype
+            with jax.ensure_compile_time_eval():
+                ref = np.asarray(prim.bind(jnp.asarray(a), jnp.asarray(b))).astype(out_dt)
+            got = lanes.fold(prim, {}, [a, b], out_dt)
+            assert np.asarray(got).dtype == ref.dtype and np.asarray(got).tobytes() == ref.tobytes(), (prim, a, b)
+            checked += 1
+        for p_ in (np.bool_(False), np.bool_(True)):
+            got = lanes.fold(lax.select_n_p, {}, [p_, a, b], np.asarray(a).dtype)
+            assert np.asarray(got).tobytes() == np.asarray(b if p_ else a).tobytes()
+    for a in vals:
+        for to in (np.float32, np.int32, np.bool_) + ((np.float64,) if jax.config.jax_enable_x64 else ()):
+            if np.issubdtype(np.asarray(a).dtype, np.floating) and not np.issubdtype(to, np.floating):
+                continue  # (folded by XLA: float -> integer conversions are left to it)
+            prm = dict(new_dtype=np.dtype(to), weak_type=False, sharding=None)
+            with jax.ensure_compile_time_eval():
+                ref = np.asarray(lax.convert_element_type_p.bind(jnp.asarray(a), **prm))
+            got = lanes.fold(lax.convert_element_type_p, prm, [a], np.dtype(to))
+            assert np.asarray(got).tobytes() == ref.tobytes(), (a, to)
+        if dt != np.bool_:
+            with jax.ensure_compile_time_eval():
+                ref = np.asarray(lax.neg_p.bind(jnp.asarray(a)))
+            assert np.asarray(lanes.fold(lax.neg_p, {}, [a], ref.dtype)).tobytes() == ref.tobytes()
+    assert checked >= len(vals) ** 2 * 2
+
+
 def _cases(cfg, w, n, push_s=0.3):
     """n cases: the four reset modes in turn, pushes from -150 to +150 N for 0.1 s at ``push_s``."""
     p1 = walker.params_from_config(cfg, xp=np)

@@ -360,8 +360,29 @@ def gait_metrics_batch(cfgs: list[WalkerConfig], w: Walker, rec: dict, resets: l
                          f"{np.shape(rec['step'])[0]} records: one of each per case")
     if C == 0:
         return []
-    dt = w.dt
     rec = {k: np.asarray(v) for k, v in rec.items()}
+    # A case that ended before its record began is frozen (the step keeps an ended case's whole state, its step
+    # too): its record is its first sample repeated, and is measured on that sample alone. A calibration records
+    # its whole population over the last seconds and most candidates fell long before: their samples cost the
+    # batch's event marks most of their time, for metrics that are those of one sample.
+    before = rec["outcome"][:, 0] != Outcome.WALKING
+    if before.any() and rec["step"].shape[1] > 1:
+        out: list = [None] * C
+        for sel, cut in ((np.flatnonzero(before), slice(0, 1)), (np.flatnonzero(~before), slice(None))):
+            if sel.size:
+                ms = _gait_metrics_cases([cfgs[c] for c in sel], w, {k: v[sel, cut] for k, v in rec.items()},
+                                         [resets[c] for c in sel], np.asarray(start_steps)[sel], tracking)
+                for c, m in zip(sel, ms):
+                    out[c] = m
+        return out
+    return _gait_metrics_cases(cfgs, w, rec, resets, start_steps, tracking)
+
+
+def _gait_metrics_cases(cfgs: list[WalkerConfig], w: Walker, rec: dict, resets: list[str], start_steps,
+                        tracking: bool) -> list[dict]:
+    """:func:`gait_metrics_batch` of checked records, every sample of every case measured."""
+    C = len(cfgs)
+    dt = w.dt
     steps = rec["step"]
     start = np.asarray(start_steps, np.int64)
     ms = np.array([c.ground.min_swing_s for c in cfgs])

@@ -10,9 +10,9 @@ Knows nothing of what a case means.
 from mjx_walker.engine.checkpoint import RolloutInterrupted
 from mjx_walker.engine.chunk import Recorder, chunking, default_chunk, full_sample, lean_sample, make_chunk, snapshot_lags
 from mjx_walker.engine.devices import CPU_SAFE_BLOCK, MIN_BUCKET, Devices, abstract, take
-from mjx_walker.engine.loop import RolloutResult, batch, init_batch, peak_device_bytes, rollout
+from mjx_walker.engine.loop import RolloutResult, batch, init_batch, init_shapes, peak_device_bytes, rollout
 from mjx_walker.engine.programs import Programs, compile_ahead
 
 __all__ = ["CPU_SAFE_BLOCK", "MIN_BUCKET", "Devices", "Programs", "Recorder", "RolloutInterrupted", "RolloutResult",
-           "abstract", "batch", "chunking", "compile_ahead", "default_chunk", "full_sample", "init_batch", "lean_sample", "make_chunk",
+           "abstract", "batch", "chunking", "compile_ahead", "default_chunk", "full_sample", "init_batch", "init_shapes", "lean_sample", "make_chunk",
            "peak_device_bytes", "rollout", "snapshot_lags", "take"]

@@ -193,6 +193,49 @@ POLY = {"sin": poly_sin, "cos": poly_cos, "tanh": poly_tanh}
 """float32 element-wise functions replaced by :data:`POLY` when :func:`run` is asked for ``poly_math``."""
 
 
+_NUMPY_FOLDS = {"add": np.add, "sub": np.subtract, "mul": np.multiply, "eq": np.equal,
+                "ne": np.not_equal, "lt": np.less, "le": np.less_equal, "gt": np.greater, "ge": np.greater_equal}
+"""Primitives a constant fold computes in numpy: IEEE operations rounded once (or exact), so numpy's result is
+XLA's bit for bit (with subnormal operands and results flushed to zero, as XLA's CPU computes them)."""
+
+
+def _flushed(x: np.ndarray) -> np.ndarray:
+    """A float's subnormal values as zeros of their sign, as XLA's host CPU computes (flush to zero)."""
+    if not np.issubdtype(x.dtype, np.floating):
+        return x
+    return np.where(np.abs(x) < np.finfo(x.dtype).tiny, np.copysign(np.zeros_like(x), x), x).astype(x.dtype)
+
+
+def fold(prim, params, elems, dtype):
+    """``prim`` on host constants (a constant fold), as a host scalar of ``dtype``: the operations of
+    :data:`_NUMPY_FOLDS`, a ``select_n`` and the conversions that cannot round differently (to a float, or
+    between integers and booleans) in numpy; any other on the host CPU's XLA. Not on the default device: on a
+    GPU every fold was a transfer there and back and each new signature a compile, seconds of a kernel's
+    lowering (2,161 folds in the fig5 kernel's)."""
+    # each operand as jnp.asarray makes it (a float64 host constant is float32 without x64), then the operation
+    xs = [np.asarray(e) for e in elems]
+    xs = [x.astype(jax.dtypes.canonicalize_dtype(x.dtype)) for x in xs]
+    name = prim.name
+    np_fn = _NUMPY_FOLDS.get(name)
+    if np_fn is not None and not (name == "mul" and params.get("out_dtype") not in (None, xs[0].dtype)):
+        with np.errstate(all="ignore"):  # (integer wrap-around, inf and NaN as XLA gives them)
+            return _flushed(np.asarray(np_fn(*[_flushed(x) for x in xs])).astype(dtype))[()]
+    if name == "neg":  # (a sign flip: XLA's CPU flushes no subnormal here)
+        return np.negative(xs[0]).astype(dtype)[()]
+    if name == "select_n":
+        return xs[1 + int(xs[0])].astype(dtype)[()]
+    if name == "convert_element_type" and (np.issubdtype(dtype, np.floating) and np.issubdtype(xs[0].dtype, np.floating)
+                                           or not np.issubdtype(xs[0].dtype, np.floating)
+                                           and not np.issubdtype(dtype, np.floating)):
+        x = xs[0]
+        if x.dtype == np.dtype(dtype):
+            return x[()]
+        return _flushed(_flushed(x).astype(dtype))[()]  # (flushed in and out, as between floats XLA's CPU does)
+    with jax.ensure_compile_time_eval(), jax.default_device(jax.local_devices(backend="cpu")[0]):
+        out = prim.bind(*[jnp.asarray(x) for x in xs], **params)
+    return np.asarray(out).astype(dtype)[()]
+
+
 class _Interp:
     def __init__(self, lanes: int, poly_math: bool = False):
         self.lanes = lanes
@@ -201,9 +244,7 @@ class _Interp:
     # -- element-wise ----------------------------------------------------------------------------
     def apply(self, prim, params, elems, dtype):
         if all(is_const(e) for e in elems):
-            with jax.ensure_compile_time_eval():
-                out = prim.bind(*[jnp.asarray(e) for e in elems], **params)
-            return np.asarray(out).astype(dtype)[()]
+            return fold(prim, params, elems, dtype)
         short = _shortcut(prim.name, elems, dtype)
         if short is not None:
             return short

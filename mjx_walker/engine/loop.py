@@ -552,19 +552,40 @@ def init_batch(w: walker.Walker, p: WalkerParams, store_root: "str | Path | None
     shape). Where the program store is on (``engine.program_store``; ``store_root``: its folder, "default":
     under the compile cache, None: none), the program is kept there like a chunk's, so a later run neither
     traces nor lowers it (tracing the walker's kinematics for it took about 0.5 s of every sweep's start)."""
+    root = _store_root(store_root)
+    if root is None:
+        return jax.device_get(_init_states(w, p))
+    return jax.device_get(_stored_init(w, _init_signature(p), root)(p))
+
+
+def init_shapes(w: walker.Walker, p: WalkerParams, store_root: "str | Path | None" = "default") -> State:
+    """The shapes and dtypes of :func:`init_batch`'s states (``jax.ShapeDtypeStruct`` leaves), before they are
+    computed: the initial states' program lowered (or read back from the program store), neither compiled nor
+    run. A sweep starts compiling its chunk programs from these, before it computes the states."""
+    root = _store_root(store_root)
+    lowered = _stored_init_lowered(w, _init_signature(p), root) if root is not None else None
+    if lowered is None:
+        return jax.eval_shape(lambda q: _init_states(w, q), p)
+    return jax.tree_util.tree_map(lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype), lowered.out_info)
+
+
+def _store_root(store_root) -> str | None:
     from mjx_walker.engine import program_store
-    from mjx_walker.engine.programs import _signature
 
     root = program_store.default_root() if store_root == "default" else store_root
-    if root is None or jax.process_count() > 1:
-        return jax.device_get(_init_states(w, p))
-    return jax.device_get(_stored_init(w, _signature((p,)), str(root))(p))
+    return None if root is None or jax.process_count() > 1 else str(root)
+
+
+def _init_signature(p: WalkerParams) -> tuple:
+    from mjx_walker.engine.programs import _signature
+
+    return _signature((p,))
 
 
 @functools.lru_cache(maxsize=64)
-def _stored_init(w: walker.Walker, signature: tuple, root: str):
-    """The compiled initial-states program of ``w`` for batches of this signature, through the program
-    store under ``root`` (read once per process; a calibration's generations reuse it)."""
+def _stored_init_lowered(w: walker.Walker, signature: tuple, root: str):
+    """The initial-states program of ``w`` for batches of this signature, lowered through the program store under
+    ``root`` (read once per process; a calibration's generations reuse it); None where it cannot be kept there."""
     from mjx_walker.engine import program_store
     from mjx_walker.model.state import structure
 
@@ -576,11 +597,27 @@ def _stored_init(w: walker.Walker, signature: tuple, root: str):
     (p_abstract,) = jax.tree_util.tree_unflatten(signature[0], leaves)
     try:
         with _LOWERING:  # (one lowering at a time in the process: see programs._LOWERING)
-            lowered = store.lower(lambda q: _init_states(w, q), (p_abstract,), structure(), key)
-        return lowered.compile()
+            return store.lower(lambda q: _init_states(w, q), (p_abstract,), structure(), key)
     except Exception as e:  # e.g. an export jax refuses here: traced as without a store
-        warnings.warn(f"the initial states' program could not be kept in the program store ({root}); traced "
-                      f"as usual: {type(e).__name__}: {str(e)[:300]}", RuntimeWarning, stacklevel=3)
-        return lambda q: _init_states(w, q)
+        _store_refused(root, e)
+        return None
+
+
+@functools.lru_cache(maxsize=64)
+def _stored_init(w: walker.Walker, signature: tuple, root: str):
+    """The compiled initial-states program of :func:`_stored_init_lowered` (or the traced one, where the store
+    cannot keep it)."""
+    lowered = _stored_init_lowered(w, signature, root)
+    if lowered is not None:
+        try:
+            return lowered.compile()
+        except Exception as e:
+            _store_refused(root, e)
+    return lambda q: _init_states(w, q)
+
+
+def _store_refused(root: str, e: Exception) -> None:
+    warnings.warn(f"the initial states' program could not be kept in the program store ({root}); traced "
+                  f"as usual: {type(e).__name__}: {str(e)[:300]}", RuntimeWarning, stacklevel=4)
 
 

@@ -93,24 +93,31 @@ def _steps(spec: SteadySpec, dt: float) -> tuple[int, int]:
 
 def start(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec):
     """``(p, s)``: the steady-state rollout's batch, every (config, mode) pair config-major (host
-    arrays): parameters with the mode switched on after ``settle_s`` and the end after
-    ``after_switch_s`` more, and the initial states (``walker.init_state``). Computed once per sweep:
-    :func:`template` takes the states' shapes, :func:`run` starts from it."""
+    arrays): parameters (:func:`params`) and the initial states (``walker.init_state``). Computed once per
+    sweep: :func:`template` takes the states' shapes, :func:`run` starts from it."""
+    p = params(w, cfgs, modes, spec)
+    return p, engine.init_batch(w, p)
+
+
+def params(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], spec: SteadySpec):
+    """The steady-state rollout's parameters, every (config, mode) pair config-major (host arrays): the mode
+    switched on after ``settle_s``, the end after ``after_switch_s`` more."""
     settle, total = _steps(spec, w.dt)
     plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * w.dt, stop_s=total * w.dt, xp=np)
              for c in cfgs for m in modes]
     if spec.delays_at_switch:
         plist = [q.replace(delay_start=np.int32(settle)) for q in plist]
-    p = engine.batch(plist)
-    return p, engine.init_batch(w, p)
+    return engine.batch(plist)
 
 
 def template(states, orbit_lag: int = 0) -> Steady:
     """A :class:`Steady` of the right shapes and dtypes but no simulation (zero states at step 0, no
-    measured cycle), shaped as ``states`` (:func:`start`'s initial states, or resumed steady states):
+    measured cycle), shaped as ``states`` (:func:`start`'s initial states or their shapes, or resumed steady
+    states):
     what the sweep builds its batch from to compile the rollout before the steady states exist
     (``engine.precompile``). Its values mean nothing."""
-    s = jax.tree_util.tree_map(lambda a: np.zeros(np.shape(a), np.asarray(a).dtype), states)
+    s = jax.tree_util.tree_map(lambda a: np.zeros(np.shape(a), a.dtype if hasattr(a, "dtype") else np.asarray(a).dtype),
+                               states)
     n = int(np.shape(s.step)[0])
     nan = np.full(n, np.nan)
     return Steady(state=s, cycle_s=nan, change_pct=nan, strides_s=np.full((n, MAX_STRIDES), np.nan),

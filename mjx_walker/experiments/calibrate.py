@@ -42,6 +42,7 @@ from __future__ import annotations
 import copy
 import csv
 import dataclasses
+import gc
 import json
 import math
 import pickle
@@ -373,23 +374,29 @@ def job_batch(w: walker.Walker, jobs: list[Job], record_last_s: float, record_in
     arrays, case axis first), the steps to run (whole record intervals) and what to record (None: no job
     asks for metrics). Raises ConfigError where a job's config differs from the compiled model ``w``."""
     dt = w.dt
+    checked = set()
     for i, j in enumerate(jobs):
+        if id(j.cfg) in checked:  # (a candidate's modes share its config)
+            continue
         diff = body.model_differences(j.cfg, w.key)
         if diff:
             raise ConfigError(f"job {i}: its config differs from the compiled model in {', '.join(diff)}: cases of one "
                               f"batch must share {body.MODEL_TEXT}")
+        checked.add(id(j.cfg))
     every = steps_of("record_interval_s", record_interval_s, dt, allow_zero=False)
     ends, made, of = [], {}, []
     for j in jobs:
         total = j.settle_s + j.horizon_s
         key = (id(j.cfg), j.settle_s, total)  # a candidate's modes differ only in the reset mode's code
         if key not in made:
-            made[key] = (len(made), walker.params_from_config(j.cfg, reset=j.mode, reset_start_s=j.settle_s,
-                                                              stop_s=total, xp=np))
+            made[key] = (len(made), j)
         of.append(made[key][0])
         ends.append(steps_of("horizon", total, dt))
     # one batch of the distinct parameters, gathered to the jobs; what differs by job set on the whole batch
-    p = engine.take(engine.batch([q for _, q in made.values()]), np.asarray(of))
+    firsts = [j for _, j in made.values()]
+    p = engine.take(walker.params_from_configs([j.cfg for j in firsts], [j.mode for j in firsts],
+                                               [j.settle_s for j in firsts],
+                                               [j.settle_s + j.horizon_s for j in firsts]), np.asarray(of))
     pushed = np.array([j.push_N != 0 for j in jobs])
     p = p.replace(reset_mode=np.array([reset_mode_code(j.mode) for j in jobs], np.asarray(p.reset_mode).dtype))
     if pushed.any():
@@ -411,7 +418,8 @@ def job_batch(w: walker.Walker, jobs: list[Job], record_last_s: float, record_in
 
 
 def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, record_interval_s: float,
-                  progress=None, programs: dict | None = None, tracking: bool = True) -> tuple[list[dict], dict]:
+                  progress=None, programs: dict | None = None, tracking: bool = True,
+                  on_rollout=None) -> tuple[list[dict], dict]:
     """Run every job in one batched rollout (the engine); per job: survival, outcome, metrics if asked.
 
     ``t_survived`` counts from t = 0 (settling included) up to ``settle + horizon``; for a pushed job
@@ -419,6 +427,7 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     :class:`engine.Programs` are kept in between calls, by setup (a search's generations then trace,
     lower and load their program once); the caller closes them. ``tracking``: also the metrics' tracking
     RMS (``analysis.gait_metrics``; a search's generations leave it out: no objective term or bar reads it).
+    ``on_rollout``: called as the rollout starts (the batch made).
     """
     t0 = time.perf_counter()
     dt = w.dt
@@ -426,6 +435,8 @@ def evaluate_jobs(w: walker.Walker, jobs: list[Job], record_last_s: float, recor
     rec_cases = list(rec.cases) if rec is not None else []
     chunk = engine.default_chunk(total, dt, rec)
     t1 = time.perf_counter()
+    if on_rollout is not None:
+        on_rollout()
     res = engine.rollout(w, p, s, total, chunk_steps=chunk, recorder=rec, progress=progress,
                          programs=_kept_programs(programs, w, p, (chunk, rec, (), 1)))
     t2 = time.perf_counter()
@@ -774,6 +785,10 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
 
     kept: dict = {}  # the generations' programs, by setup
     writer = _Writer()
+    # The objects made so far (jax's, the compiled walker's, the programs') are left out of the collector's
+    # passes: a full collection of them, set off by the objects a generation makes, took 0.15 s of an ask or a
+    # prepare now and then. (Given back at the end.)
+    gc.freeze()
     try:
         while any(searching(i) for i in range(len(states))):
             live = [i for i in range(len(states)) if searching(i)]
@@ -781,7 +796,7 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
             jobs, owners, asked = _ask(calibs, states, live)
             t_ask = time.perf_counter() - t_ask
             results, info = evaluate_jobs(w, jobs, first.spec.record_last_s, first.spec.record_interval_s,
-                                          progress=progress, programs=kept, tracking=False)
+                                          progress=progress, programs=kept, tracking=False, on_rollout=writer.release)
             info["ask_s"] = t_ask
             per = _per_candidate(calibs, owners, results)
             wall = time.perf_counter() - t_start
@@ -794,6 +809,7 @@ def calibrate(calib_path: str | Path | list, out_dir: str | Path, resume: bool =
         writer.check()
     finally:
         writer.close()  # (after an interrupt too: the last finished generation's files are complete)
+        gc.unfreeze()
         for prog in kept.values():
             prog.close(wait=False)
     return [st.get("accepted") or st["best"] for st in states]  # "accepted" only with stop_on_accept
@@ -837,27 +853,39 @@ third of a fast search's generation."""
 
 
 class _Writer:
-    """One thread that writes the searches' outputs, in order, while the next generation runs (writing them,
-    and now and then drawing convergence.png, held up each generation's start)."""
+    """One thread that writes the searches' outputs, in order, while the next generation's rollout runs (writing
+    them, and now and then drawing convergence.png, held up each generation's start). A write submitted waits
+    for :meth:`release`, called as the next rollout starts: before it the main thread asks for the candidates and
+    makes their batch, Python work a write beside it would slow by its own (one interpreter lock); during the
+    rollout the main thread mostly waits for the device."""
 
     def __init__(self):
         import concurrent.futures
+        import threading
 
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mjx-walker-calibrate-outputs")
         self._futures: list = []
+        self._go = threading.Event()
 
     def submit(self, write) -> None:
-        self._futures.append(self._pool.submit(write))
+        self._go.clear()
+        self._futures.append(self._pool.submit(lambda: (self._go.wait(), write())[1]))
+
+    def release(self) -> None:
+        """Let the writes submitted so far run."""
+        self._go.set()
 
     def check(self) -> None:
-        """Wait for the writes submitted so far, in order; the first write's error is raised here (those after it
-        stay to be reported by :meth:`close`)."""
+        """Wait for the writes submitted so far (released), in order; the first write's error is raised here
+        (those after it stay to be reported by :meth:`close`)."""
+        self.release()
         while self._futures:
             self._futures.pop(0).result()
 
     def close(self) -> None:
         """Wait for the writes in flight (after an interrupt too); one that failed is reported as a warning
         (the search is ending on another error, or :meth:`check` raised it already)."""
+        self.release()
         self._pool.shutdown(wait=True)
         for e in (f.exception() for f in self._futures):
             if e is not None:

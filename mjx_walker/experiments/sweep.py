@@ -613,16 +613,21 @@ def _compile_ahead(sw: Sweep, w, st, programs: engine.Programs, stack: contextli
     """``engine.precompile``: the steady states' program is
     lowered first (unless they were resumed), then the rollout's buckets (of ``w``) on a background
     thread while the steady states run (the rollout's shapes are known before its steady states are).
+    Both start compiling from the initial states' shapes, before those states are computed (with a cold
+    cache, computing them is a compile of its own: the chunk programs' longer compiles start first).
     Returns the steady states' batch and program."""
     first = steady_programs = None
     if st is None:
-        first = steady_mod.start(w, sw.variants, sw.spec.modes, sw.spec.steady)
+        p0 = steady_mod.params(w, sw.variants, sw.spec.modes, sw.spec.steady)
+        s0 = engine.init_shapes(w, p0)
         steady_programs = stack.enter_context(steady_mod.compile_ahead(
-            w, first, sw.spec.steady, orbit_lag_steps(sw), sw.spec.engine.unroll))
-    tmpl = make_cases(sw, steady_mod.template(first[1] if st is None else st.state, orbit_lag_steps(sw)))
+            w, (p0, s0), sw.spec.steady, orbit_lag_steps(sw), sw.spec.engine.unroll))
+    tmpl = make_cases(sw, steady_mod.template(s0 if st is None else st.state, orbit_lag_steps(sw)))
     if shard is not None:
         tmpl = shard_cases(tmpl, shard)
     engine.compile_ahead(programs, tmpl.p, tmpl.s, compact=sw.spec.engine.compact, background=True)
+    if st is None:
+        first = (p0, engine.init_batch(w, p0))
     return first, steady_programs
 
 

@@ -115,55 +115,83 @@ def params_from_config(cfg: WalkerConfig, reset: str = "none", reset_start_s: fl
     ``reset`` is switched on at ``reset_start_s``; the case ends at ``stop_s`` (None: the rollout's
     length ends it). The push comes from ``cfg.push``.
     """
+    dtype = _params_dtype(dtype)
+    vals = _param_values(cfg, reset, reset_start_s, stop_s)
+    return WalkerParams(**{k: xp.asarray(v, np.int32 if k in _INT_PARAMS else dtype) for k, v in vals.items()})
+
+
+def params_from_configs(cfgs: list, resets: list[str], reset_start_s: list[float], stop_s: list,
+                        dtype=None) -> WalkerParams:
+    """:func:`params_from_config` of many cases as one host batch (case axis first): each leaf made once from
+    every case's values, not one small array a leaf and case stacked afterwards (a calibration's generation
+    makes 512 candidates' parameters)."""
+    dtype = _params_dtype(dtype)
+    rows = [_param_values(c, r, a, b) for c, r, a, b in zip(cfgs, resets, reset_start_s, stop_s, strict=True)]
+    if not rows:
+        raise ValueError("params_from_configs: no configs")
+    return WalkerParams(**{k: np.asarray([r[k] for r in rows], np.int32 if k in _INT_PARAMS else dtype)
+                           for k in rows[0]})
+
+
+def _params_dtype(dtype) -> np.dtype:
     native = native_dtype()
     dtype = dtype or native
     if jnp.dtype(dtype) != jnp.dtype(native):
         raise ValueError(f"dtype {jnp.dtype(dtype).name} with jax_enable_x64={jax.config.jax_enable_x64}: precision "
                          "is process-wide (the MJX model follows it); set jax_enable_x64 to choose float32/float64")
-    dtype = np.dtype(dtype)  # (a numpy dtype: jax's scalar types are hashed in every asarray, 60 a case)
+    return np.dtype(dtype)  # (a numpy dtype: jax's scalar types are hashed in every asarray, 60 a case)
+
+
+_INT_PARAMS = frozenset({"min_swing", "stall_window", "stop_step", "orbit_strides", "orbit_lag", "reset_mode",
+                         "reset_start", "push_start", "push_steps", "push_trigger", "push_delay", "delay_prop",
+                         "delay_contact", "delay_motor", "delay_start"})
+"""The integer leaves of :class:`WalkerParams` (steps, counts, codes); every other leaf is a float."""
+
+
+def _param_values(cfg: WalkerConfig, reset: str, reset_start_s: float, stop_s: float | None) -> dict:
+    """Every :class:`WalkerParams` leaf of one case as plain values (numbers, lists, host arrays), by field."""
     mus = [cfg.muscle(n) for n in MUSCLES]
     ref = reference.reference_curves(cfg.reference)
     dt = cfg.sim.dt_s
-    f = lambda v: xp.asarray(v, dtype)
-    i = lambda v: xp.asarray(v, np.int32)
     j, g, o, c, ini, pu, de, ac = (cfg.joints, cfg.ground, cfg.outcome, cfg.cpg, cfg.init, cfg.push, cfg.delays,
                                   cfg.activation)
     ms = lambda key, v: steps_of(key, v / 1000.0, dt)
-    return WalkerParams(
-        f_max=f([m.f_max_N for m in mus]), l_bar=f([m.l_bar_m for m in mus]),
-        k_pe=f([m.k_pe_N for m in mus]), c_pd=f([m.c_pd_Ns_m for m in mus]),
-        arms=f([[m.arm_hip_m, m.arm_knee_m, m.arm_ankle_m] for m in mus]),
-        theta_bar=f([j.neutral_hip_rad, j.neutral_knee_rad, j.neutral_ankle_rad]),
-        v_max=f(cfg.muscles.v_max_m_s), kappa=f(cfg.controller.kappa), sigma=f(cfg.controller.sigma),
-        omega=f(c.omega_rad_s), k_delta=f(c.k_delta), k_hat=f(c.k_hat), phi_cont=f(c.phi_cont_rad),
-        phi_off=f(c.duty_factor * 2 * math.pi),
-        ref_coef=f(ref.coef), ref_offset=f(ref.offset), ref_scale=f(ref.scale), ref_shift=f(ref.shift_rad),
-        sole_points=f(body.sole_points_local(cfg)),
-        kx=f(g.kx_N_m), cx=f(g.cx_Ns_m), kz=f(g.kz_N_m), cz=f(g.cz_Ns_m),
-        mu=f(g.mu), mu_static=f(g.mu_static), mu_sliding=f(g.mu_sliding),
-        contact_on=f(g.contact_on_N), contact_off=f(g.contact_off_N),
-        min_swing=i(steps_of("ground.min_swing_s", g.min_swing_s, dt)),
-        min_hip_height=f(o.min_hip_height_m), max_hat_pitch=f(o.max_hat_pitch_rad),
-        max_abs_qvel=f(o.max_abs_qvel), stall_window=i(steps_of("outcome.stall_window_s", o.stall_window_s, dt)),
-        stall_min_progress=f(o.stall_min_progress_m),
-        stop_step=i(NEVER if stop_s is None else steps_of("stop", stop_s, dt)),
-        orbit_q=xp.zeros((3, len(body.ROOT_JOINTS) + len(body.LEG_JOINTS)), dtype),  # 3 x nq of the free walker
-        orbit_v=xp.zeros((3, len(body.ROOT_JOINTS) + len(body.LEG_JOINTS)), dtype), orbit_phi=xp.zeros((3, 2), dtype),
-        orbit_scale=f([0.01, 0.1, 0.01]), orbit_strides=i(0), orbit_lag=i(0),
-        reset_mode=i(reset_mode_code(reset)), reset_start=i(steps_of("reset start", reset_start_s, dt)),
-        push_force=f(pu.force_N), push_start=i(steps_of("push.onset_s", pu.onset_s, dt)),
-        push_steps=i(steps_of("push.duration_s", pu.duration_s, dt)), push_trigger=i(-1), push_delay=i(0),
-        delay_prop=i([ms(f"delays.{LOOP_OF[m]}_loop_ms", de.proprioceptive_ms + getattr(de, f"{LOOP_OF[m]}_loop_ms"))
-                      for m in MUSCLES]),
-        delay_contact=i(ms("delays.contact_ms", de.contact_ms)), delay_motor=i(ms("delays.motor_ms", de.motor_ms)),
-        delay_start=i(0),
-        act_dynamics=f(1.0 if ac.dynamics else 0.0), tau_rise=f(ac.tau_rise_ms / 1000.0),
-        tau_fall=f(ac.tau_fall_ms / 1000.0),
-        ff_coef=f(feedforward_coef(cfg.feedforward)), ff_share=f(cfg.feedforward.share),
-        trunk=f([cfg.trunk.kp, cfg.trunk.kd, cfg.trunk.pitch_ref_rad] if cfg.trunk.feedback else np.zeros(0)),
-        init_phase=f(2 * math.pi * ini.phase_cycle), init_vx=f(ini.root_vx_m_s), init_vz=f(ini.root_vz_m_s),
-        init_pitch=f(ini.hat_pitch_rad), init_height=f(ini.height_offset_m),
-        init_jv_scale=f(ini.joint_velocity_scale),
+    nq = len(body.ROOT_JOINTS) + len(body.LEG_JOINTS)
+    return dict(
+        f_max=[m.f_max_N for m in mus], l_bar=[m.l_bar_m for m in mus],
+        k_pe=[m.k_pe_N for m in mus], c_pd=[m.c_pd_Ns_m for m in mus],
+        arms=[[m.arm_hip_m, m.arm_knee_m, m.arm_ankle_m] for m in mus],
+        theta_bar=[j.neutral_hip_rad, j.neutral_knee_rad, j.neutral_ankle_rad],
+        v_max=cfg.muscles.v_max_m_s, kappa=cfg.controller.kappa, sigma=cfg.controller.sigma,
+        omega=c.omega_rad_s, k_delta=c.k_delta, k_hat=c.k_hat, phi_cont=c.phi_cont_rad,
+        phi_off=c.duty_factor * 2 * math.pi,
+        ref_coef=ref.coef, ref_offset=ref.offset, ref_scale=ref.scale, ref_shift=ref.shift_rad,
+        sole_points=body.sole_points_local(cfg),
+        kx=g.kx_N_m, cx=g.cx_Ns_m, kz=g.kz_N_m, cz=g.cz_Ns_m,
+        mu=g.mu, mu_static=g.mu_static, mu_sliding=g.mu_sliding,
+        contact_on=g.contact_on_N, contact_off=g.contact_off_N,
+        min_swing=steps_of("ground.min_swing_s", g.min_swing_s, dt),
+        min_hip_height=o.min_hip_height_m, max_hat_pitch=o.max_hat_pitch_rad,
+        max_abs_qvel=o.max_abs_qvel, stall_window=steps_of("outcome.stall_window_s", o.stall_window_s, dt),
+        stall_min_progress=o.stall_min_progress_m,
+        stop_step=NEVER if stop_s is None else steps_of("stop", stop_s, dt),
+        orbit_q=np.zeros((3, nq)),  # 3 x nq of the free walker
+        orbit_v=np.zeros((3, nq)), orbit_phi=np.zeros((3, 2)),
+        orbit_scale=[0.01, 0.1, 0.01], orbit_strides=0, orbit_lag=0,
+        reset_mode=reset_mode_code(reset), reset_start=steps_of("reset start", reset_start_s, dt),
+        push_force=pu.force_N, push_start=steps_of("push.onset_s", pu.onset_s, dt),
+        push_steps=steps_of("push.duration_s", pu.duration_s, dt), push_trigger=-1, push_delay=0,
+        delay_prop=[ms(f"delays.{LOOP_OF[m]}_loop_ms", de.proprioceptive_ms + getattr(de, f"{LOOP_OF[m]}_loop_ms"))
+                    for m in MUSCLES],
+        delay_contact=ms("delays.contact_ms", de.contact_ms), delay_motor=ms("delays.motor_ms", de.motor_ms),
+        delay_start=0,
+        act_dynamics=1.0 if ac.dynamics else 0.0, tau_rise=ac.tau_rise_ms / 1000.0,
+        tau_fall=ac.tau_fall_ms / 1000.0,
+        ff_coef=feedforward_coef(cfg.feedforward), ff_share=cfg.feedforward.share,
+        trunk=[cfg.trunk.kp, cfg.trunk.kd, cfg.trunk.pitch_ref_rad] if cfg.trunk.feedback else np.zeros(0),
+        init_phase=2 * math.pi * ini.phase_cycle, init_vx=ini.root_vx_m_s, init_vz=ini.root_vz_m_s,
+        init_pitch=ini.hat_pitch_rad, init_height=ini.height_offset_m,
+        init_jv_scale=ini.joint_velocity_scale,
     )
 
 
