@@ -208,8 +208,8 @@ def _flushed(x: np.ndarray) -> np.ndarray:
 
 def fold(prim, params, elems, dtype):
     """``prim`` on host constants (a constant fold), as a host scalar of ``dtype``: the operations of
-    :data:`_NUMPY_FOLDS`, a ``select_n`` and the conversions that cannot round differently (to a float, or
-    between integers and booleans) in numpy; any other on the host CPU's XLA. Not on the default device: on a
+    :data:`_NUMPY_FOLDS`, a ``neg``, a ``select_n`` and the conversions between floats or between integers and
+    booleans in numpy; any other on the host CPU's XLA. Not on the default device: on a
     GPU every fold was a transfer there and back and each new signature a compile, seconds of a kernel's
     lowering (2,161 folds in the fig5 kernel's)."""
     # each operand as jnp.asarray makes it (a float64 host constant is float32 without x64), then the operation
@@ -224,9 +224,7 @@ def fold(prim, params, elems, dtype):
         return np.negative(xs[0]).astype(dtype)[()]
     if name == "select_n":
         return xs[1 + int(xs[0])].astype(dtype)[()]
-    if name == "convert_element_type" and (np.issubdtype(dtype, np.floating) and np.issubdtype(xs[0].dtype, np.floating)
-                                           or not np.issubdtype(xs[0].dtype, np.floating)
-                                           and not np.issubdtype(dtype, np.floating)):
+    if name == "convert_element_type" and np.issubdtype(xs[0].dtype, np.floating) == np.issubdtype(dtype, np.floating):
         x = xs[0]
         if x.dtype == np.dtype(dtype):
             return x[()]

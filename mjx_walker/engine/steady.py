@@ -103,11 +103,10 @@ def params(w: walker.Walker, cfgs: list[WalkerConfig], modes: tuple[str, ...], s
     """The steady-state rollout's parameters, every (config, mode) pair config-major (host arrays): the mode
     switched on after ``settle_s``, the end after ``after_switch_s`` more."""
     settle, total = _steps(spec, w.dt)
-    plist = [walker.params_from_config(c, reset=m, reset_start_s=settle * w.dt, stop_s=total * w.dt, xp=np)
-             for c in cfgs for m in modes]
-    if spec.delays_at_switch:
-        plist = [q.replace(delay_start=np.int32(settle)) for q in plist]
-    return engine.batch(plist)
+    n = len(cfgs) * len(modes)
+    p = walker.params_from_configs([c for c in cfgs for _ in modes], list(modes) * len(cfgs), [settle * w.dt] * n,
+                                   [total * w.dt] * n)
+    return p.replace(delay_start=np.full(n, settle, np.int32)) if spec.delays_at_switch else p
 
 
 def template(states, orbit_lag: int = 0) -> Steady:

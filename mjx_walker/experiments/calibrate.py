@@ -374,18 +374,15 @@ def job_batch(w: walker.Walker, jobs: list[Job], record_last_s: float, record_in
     arrays, case axis first), the steps to run (whole record intervals) and what to record (None: no job
     asks for metrics). Raises ConfigError where a job's config differs from the compiled model ``w``."""
     dt = w.dt
-    checked = set()
-    for i, j in enumerate(jobs):
-        if id(j.cfg) in checked:  # (a candidate's modes share its config)
-            continue
-        diff = body.model_differences(j.cfg, w.key)
-        if diff:
-            raise ConfigError(f"job {i}: its config differs from the compiled model in {', '.join(diff)}: cases of one "
-                              f"batch must share {body.MODEL_TEXT}")
-        checked.add(id(j.cfg))
     every = steps_of("record_interval_s", record_interval_s, dt, allow_zero=False)
-    ends, made, of = [], {}, []
-    for j in jobs:
+    ends, made, of, checked = [], {}, [], set()
+    for i, j in enumerate(jobs):
+        if id(j.cfg) not in checked:  # (a candidate's modes share its config: checked once)
+            diff = body.model_differences(j.cfg, w.key)
+            if diff:
+                raise ConfigError(f"job {i}: its config differs from the compiled model in {', '.join(diff)}: cases of "
+                                  f"one batch must share {body.MODEL_TEXT}")
+            checked.add(id(j.cfg))
         total = j.settle_s + j.horizon_s
         key = (id(j.cfg), j.settle_s, total)  # a candidate's modes differ only in the reset mode's code
         if key not in made:
@@ -869,7 +866,11 @@ class _Writer:
 
     def submit(self, write) -> None:
         self._go.clear()
-        self._futures.append(self._pool.submit(lambda: (self._go.wait(), write())[1]))
+        self._futures.append(self._pool.submit(self._released, write))
+
+    def _released(self, write):
+        self._go.wait()
+        return write()
 
     def release(self) -> None:
         """Let the writes submitted so far run."""
